@@ -1,0 +1,19 @@
+# msdoas: Deep Multi-Shot DoAS pipeline. Thin on purpose: configuration, validation, the
+# stage rules (workflow/rules/*.smk) and the final target. All logic lives in msdoas/.
+import os
+
+from msdoas.config import validate_config
+
+configfile: os.path.join(workflow.basedir, "config.yaml")
+validate_config(config)
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/data.smk"
+
+
+rule all:
+    input:
+        rules.dataset.input,
+        PREVIEWS,
+    default_target: True

@@ -1,0 +1,5 @@
+import sys
+
+from msdoas.cli import main
+
+sys.exit(main())

@@ -1,0 +1,94 @@
+"""Load and validate config.yaml against workflow/schemas/config.schema.yaml.
+
+Errors name the key path and what is allowed, so a typo or an out-of-range value stops the
+run before any job starts.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import yaml
+
+from msdoas.errors import ConfigError
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+SCHEMA_PATH = PROJECT_ROOT / "workflow" / "schemas" / "config.schema.yaml"
+DEFAULT_CONFIG = PROJECT_ROOT / "config.yaml"
+
+
+def load_schema() -> dict[str, Any]:
+    with open(SCHEMA_PATH, encoding="utf-8") as handle:
+        return yaml.safe_load(handle)
+
+
+def _key_path(parts: list[Any]) -> str:
+    path = ""
+    for part in parts:
+        path += f"[{part}]" if isinstance(part, int) else (f".{part}" if path else str(part))
+    return path or "(top level)"
+
+
+def _allowed(schema: dict[str, Any]) -> str:
+    bits = []
+    if "enum" in schema:
+        bits.append("one of " + ", ".join(map(repr, schema["enum"])))
+    if "type" in schema:
+        bits.append(f"type {schema['type']}")
+    if "minimum" in schema or "maximum" in schema:
+        bits.append(f"range [{schema.get('minimum', '-inf')}, {schema.get('maximum', 'inf')}]")
+    if "properties" in schema:
+        bits.append("keys " + ", ".join(schema["properties"]))
+    if "minItems" in schema:
+        bits.append(f"{schema['minItems']}..{schema.get('maxItems', 'n')} items")
+    return "; ".join(bits) if bits else "see workflow/schemas/config.schema.yaml"
+
+
+def _semantic_checks(config: dict[str, Any]) -> list[str]:
+    problems = []
+    synth = config["synth"]
+    for key in ("frames", "people"):
+        low, high = synth[key]
+        if low > high:
+            problems.append(f"config key 'synth.{key}': [{low}, {high}] has min > max. "
+                            "Allowed: [min, max] with min <= max")
+    return problems
+
+
+def validate_config(config: dict[str, Any]) -> dict[str, Any]:
+    """Raise :class:`ConfigError` listing every problem; return the config unchanged if none."""
+    schema = load_schema()
+    validator = jsonschema.Draft202012Validator(schema)
+    problems = []
+    for error in sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path)):
+        path = list(error.absolute_path)
+        if error.validator == "additionalProperties":
+            known = ", ".join(error.schema.get("properties", {}))
+            extra = sorted(set(error.instance) - set(error.schema.get("properties", {})))
+            for key in extra:
+                problems.append(f"config key '{_key_path(path + [key])}' is unknown. "
+                                f"Allowed keys here: {known}")
+            continue
+        problems.append(f"config key '{_key_path(path)}': {error.message}. "
+                        f"Allowed: {_allowed(error.schema)}")
+    if not problems:
+        problems = _semantic_checks(config)
+    if problems:
+        raise ConfigError("invalid configuration:\n  " + "\n  ".join(problems))
+    return config
+
+
+def load_config(path: str | Path | None = None) -> dict[str, Any]:
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        with open(path, encoding="utf-8") as handle:
+            config = yaml.safe_load(handle)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(config, dict):
+        raise ConfigError(f"{path}: expected a mapping of keys at the top level")
+    return validate_config(config)

@@ -1,0 +1,80 @@
+"""What the Snakemake rules need to know about the dataset, decided from the config alone.
+
+The synthetic default is planned (names, splits, detector copies) without generating it, so
+the DAG is known before any job runs; a real root is discovered on disk. Either way the later
+rules see the same :class:`SequenceRef` list and the same MOTChallenge paths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from msdoas import mot
+from msdoas.synth import SynthSettings, job_to_json, plan_sequences
+
+SYNTH_ROOT = "results/data/SYN17"
+
+
+@dataclass(frozen=True)
+class SequenceRef:
+    """One sequence folder as the workflow sees it (it may not exist yet)."""
+
+    split: str
+    name: str  # folder name, e.g. SYN-03-FRCNN or MOT17-02-FRCNN
+    base: str  # the sequence without detector, e.g. SYN-03
+    detector: str | None
+    path: str  # the folder, relative to the working directory or absolute
+
+    @property
+    def gt(self) -> str:
+        return f"{self.path}/gt/gt.txt"
+
+    @property
+    def det(self) -> str:
+        return f"{self.path}/det/det.txt"
+
+    @property
+    def seqinfo(self) -> str:
+        return f"{self.path}/seqinfo.ini"
+
+
+def is_synthetic(config: dict[str, Any]) -> bool:
+    return config["dataset"]["root"] is None
+
+
+def dataset_root(config: dict[str, Any]) -> str:
+    return SYNTH_ROOT if is_synthetic(config) else str(config["dataset"]["root"])
+
+
+def synth_settings(config: dict[str, Any]) -> SynthSettings:
+    return SynthSettings.from_config(config["synth"])
+
+
+def sequences(config: dict[str, Any]) -> list[SequenceRef]:
+    """Every sequence folder (each detector copy) of the configured dataset."""
+    if is_synthetic(config):
+        settings = synth_settings(config)
+        return [SequenceRef(split=p.split, name=f"{p.name}-{d}", base=p.name, detector=d,
+                            path=f"{SYNTH_ROOT}/{p.split}/{p.name}-{d}")
+                for p in plan_sequences(settings, config["seed"]) for d in settings.detectors]
+    found = mot.discover_sequences(config["dataset"]["root"], config["dataset"]["splits"])
+    return [SequenceRef(split=s.split, name=s.name, base=s.base, detector=s.detector,
+                        path=str(s.path)) for s in found]
+
+
+def unique_sequences(config: dict[str, Any]) -> list[SequenceRef]:
+    """One copy per sequence (the copies share images and gt): what crops are taken from."""
+    if is_synthetic(config):
+        primary = mot.preferred_detector(synth_settings(config).detectors)
+        return [ref for ref in sequences(config) if ref.detector == primary]
+    found = mot.discover_sequences(config["dataset"]["root"], config["dataset"]["splits"])
+    return [SequenceRef(split=s.split, name=s.name, base=s.base, detector=s.detector,
+                        path=str(s.path)) for s in mot.unique_sequences(found)]
+
+
+def synth_job(config: dict[str, Any], base: str) -> str:
+    """JSON of exactly what determines one synthetic sequence (Snakemake reruns on change)."""
+    settings = synth_settings(config)
+    plan = next(p for p in plan_sequences(settings, config["seed"]) if p.name == base)
+    return job_to_json(plan, settings, config["seed"])

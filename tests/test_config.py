@@ -1,0 +1,58 @@
+"""Config validation: unknown keys, wrong types and out-of-range values stop the run early."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import yaml
+
+from msdoas.config import DEFAULT_CONFIG, load_config, validate_config
+from msdoas.errors import ConfigError
+
+
+@pytest.fixture()
+def config() -> dict:
+    return copy.deepcopy(load_config())
+
+
+def test_default_config_is_valid_and_documented_in_the_schema(config):
+    from msdoas.config import load_schema
+    schema = load_schema()
+
+    def walk(cfg: dict, node: dict, path: str) -> None:
+        for key, value in cfg.items():
+            sub = node["properties"][key]
+            assert "description" in sub or sub.get("type") == "object", f"{path}{key}"
+            if isinstance(value, dict):
+                walk(value, sub, f"{path}{key}.")
+
+    walk(config, schema, "")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda c: c.update(sed=1), "config key 'sed' is unknown"),
+    (lambda c: c["synth"].update(frame=[1, 2]), "config key 'synth.frame' is unknown"),
+    (lambda c: c["synth"].update(train_sequences="7"), "'synth.train_sequences': '7' is not of type 'integer'"),
+    (lambda c: c["synth"].update(lookalike_fraction=1.5), "range [0, 1]"),
+    (lambda c: c["synth"].update(frames=[1, 10]), "'synth.frames[0]'"),
+    (lambda c: c["synth"].update(frames=[300, 200]), "has min > max"),
+    (lambda c: c["synth"].update(detectors=["YOLO"]), "one of 'DPM', 'FRCNN', 'SDP'"),
+    (lambda c: c.update(device="gpu"), "'device': 'gpu' is not one of"),
+    (lambda c: c["dataset"].pop("root"), "'root' is a required property"),
+])
+def test_bad_values_name_the_key_and_the_allowed_range(config, edit, message):
+    edit(config)
+    with pytest.raises(ConfigError) as info:
+        validate_config(config)
+    assert message in str(info.value)
+
+
+def test_load_config_reports_bad_files(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("seed: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.yaml")
+    assert yaml.safe_load(DEFAULT_CONFIG.read_text())["seed"] == 17

@@ -1,0 +1,16 @@
+# Shared lookups for the rules: the dataset's sequences, decided from the config alone.
+from msdoas import pipeline
+
+SEQUENCES = pipeline.sequences(config)
+UNIQUE_SEQUENCES = pipeline.unique_sequences(config)
+SEQUENCE_BY_NAME = {ref.name: ref for ref in SEQUENCES}
+SYNTHETIC = pipeline.is_synthetic(config)
+SYNTH_ROOT = pipeline.SYNTH_ROOT
+DETECTORS = config["synth"]["detectors"]
+PREVIEWS = expand("results/preview/{seq}.jpg",
+                  seq=[ref.name for ref in UNIQUE_SEQUENCES[: config["preview"]["sequences"]]])
+
+
+wildcard_constraints:
+    split="train|test",
+    base=r"SYN-\d+",

@@ -1,0 +1,50 @@
+# Stage 1, data: the synthetic MOT17-like default (one job per sequence, writing its DPM,
+# FRCNN and SDP copies) or a real MOTChallenge root used as it is; preview sheets.
+
+if SYNTHETIC:
+
+    rule synth_sequence:
+        output:
+            seqinfo=expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/seqinfo.ini", det=DETECTORS),
+            gt=expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/gt/gt.txt", det=DETECTORS),
+            det=expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/det/det.txt", det=DETECTORS),
+            images=[directory(p) for p in expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/img1",
+                                                 det=DETECTORS)],
+        params:
+            job=lambda wildcards: pipeline.synth_job(config, wildcards.base),
+            root=SYNTH_ROOT,
+        threads: 1
+        resources:
+            mem_mb=1500,
+        log:
+            "results/logs/synth/{split}-{base}.log",
+        shell:
+            "python -m msdoas synth --root {params.root} --job {params.job:q} 2> {log}"
+
+
+rule dataset:
+    """Every sequence folder of the configured dataset (generated, or checked to exist)."""
+    input:
+        [ref.seqinfo for ref in SEQUENCES],
+        [ref.gt for ref in SEQUENCES if SYNTHETIC or os.path.exists(ref.gt)],
+        [ref.det for ref in SEQUENCES if SYNTHETIC or os.path.exists(ref.det)],
+
+
+rule preview:
+    """A sheet of frames with gt boxes and identities, for a person to look at the data."""
+    input:
+        seqinfo=lambda w: SEQUENCE_BY_NAME[w.seq].seqinfo,
+        gt=lambda w: SEQUENCE_BY_NAME[w.seq].gt,
+    output:
+        "results/preview/{seq}.jpg",
+    params:
+        sequence_dir=lambda w: SEQUENCE_BY_NAME[w.seq].path,
+        frames=config["preview"]["frames"],
+    threads: 1
+    resources:
+        mem_mb=1000,
+    log:
+        "results/logs/preview/{seq}.log",
+    shell:
+        "python -m msdoas preview --sequence-dir {params.sequence_dir} --out {output}"
+        " --frames {params.frames} 2> {log}"
