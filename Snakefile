@@ -10,10 +10,14 @@ validate_config(config)
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
+include: "workflow/rules/crops.smk"
+include: "workflow/rules/embedding.smk"
 
 
 rule all:
     input:
         rules.dataset.input,
         PREVIEWS,
+        "results/embedding/training.csv",
+        FEATURES,
     default_target: True

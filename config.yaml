@@ -28,3 +28,28 @@ synth:                   # the synthetic MOT17-like default (only when dataset.r
 preview:
   sequences: 2           # preview sheets for the first sequences, results/preview/<SEQ>.jpg
   frames: 4              # frames per sheet
+
+crops:                   # person crops from gt boxes, 64x128 RGB (results/crops/<SEQ>.parquet)
+  classes: [1]           # gt classes cut: 1 pedestrian (consider != 0); add 7 for static persons
+  min_visibility: 0.3    # drop gt rows less visible than this (a float comparison)
+
+split:                   # one identity split for every later step (results/splits/identities.parquet)
+  val_fraction: 0.15     # share of train-folder identities held out for validation
+  test_fraction: 0.25    # share of train-folder identities used as test, only when no
+                         # test-folder sequence has gt (real MOT17); else test = test folder
+
+embedding:               # the VGG11-based Siamese embedding (results/embedding/, results/features/)
+  width: 0.125           # conv channel multiplier: 1.0 is the paper's 64..512 (8..64 here)
+  fc: 256                # FC-6/FC-7 size: 4096 in the paper; FC-8 always gives 1000
+  batch_norm: true       # BatchNorm after each conv (VGG11-BN): trains from scratch reliably
+  epochs: 4
+  anchors_per_epoch: 4000   # anchors per epoch, each with one positive and one negative pair
+  batch_size: 64            # anchors per step (3 x 64 images through the shared net)
+  lr: 0.001                 # Adam, cosine decay
+  weight_decay: 0.0005
+  max_frame_gap: 16         # a positive partner is at most this many frames from its anchor
+  margins: [0.3, 0.7]       # N2M contrastive loss margins (positive, negative)
+  augment: true             # random flips and brightness/contrast jitter while training
+  val_pairs: 2000           # balanced val pairs scored after each epoch (model selection)
+  bf16: auto                # feature extraction in bf16: auto (where native), true, false
+  inference_batch: 256

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from pathlib import Path
@@ -61,6 +62,85 @@ def cmd_preview(args: argparse.Namespace) -> None:
     log.info("preview written to %s", out)
 
 
+def cmd_crops(args: argparse.Namespace) -> None:
+    from msdoas import mot
+    from msdoas.crops import extract_crops, write_crops
+    seq = mot.load_sequence(args.sequence_dir)
+    meta, pixels = extract_crops(seq, args.classes, args.min_visibility,
+                                 progress=not args.quiet)
+    write_crops(args.out, meta, pixels)
+    log.info("%s: %d crops of %d identities written to %s", seq.base, len(meta),
+             meta["id"].nunique(), args.out)
+
+
+def cmd_split(args: argparse.Namespace) -> None:
+    import pandas as pd
+
+    from msdoas.atomic import atomic_path
+    from msdoas.crops import read_crop_meta
+    from msdoas.splits import make_identity_split
+    if len(args.crops) != len(args.folders):
+        raise SystemExit("give one --folders entry per crops file")
+    metas, folder_of = [], {}
+    for path, folder in zip(args.crops, args.folders):
+        meta = read_crop_meta(path)[["seq", "id"]]
+        metas.append(meta)
+        folder_of.update({seq: folder for seq in meta["seq"].unique()})
+    table = make_identity_split(pd.concat(metas, ignore_index=True), folder_of,
+                                args.val_fraction, args.test_fraction, args.seed)
+    with atomic_path(args.out) as tmp:
+        table.to_parquet(tmp, index=False)
+    log.info("identity split: %s", table.groupby("split")["crops"].agg(["size", "sum"])
+             .to_dict("index"))
+
+
+def cmd_train_embedding(args: argparse.Namespace) -> None:
+    import pandas as pd
+
+    from msdoas.atomic import atomic_path
+    from msdoas.embedding import (TrainSettings, load_split_crops, resolve_device,
+                                  save_model, train_embedding)
+    settings = TrainSettings.from_config(json.loads(args.settings))
+    device = resolve_device(args.device)
+    split = pd.read_parquet(args.split)
+    sets = load_split_crops(args.crops, split, ("train", "val"))
+    log.info("training on %d crops (%d identities), validating on %d crops, device %s",
+             len(sets["train"].pixels), len(set(sets["train"].identity)),
+             len(sets["val"].pixels), device)
+    model, history = train_embedding(sets["train"], sets["val"], settings, args.seed, device,
+                                     progress=not args.quiet)
+    save_model(args.out_model, model)
+    with atomic_path(args.out_history) as tmp:
+        history.to_csv(tmp, index=False)
+    best = history.loc[history["val_accuracy"].idxmax()]
+    log.info("best epoch %d: val pair accuracy %.4f at threshold %.3f; %.1f s in all",
+             best["epoch"], best["val_accuracy"], best["val_threshold"],
+             history["seconds"].sum())
+
+
+def cmd_embed(args: argparse.Namespace) -> None:
+    import numpy as np
+    import pandas as pd
+
+    from msdoas.crops import read_crop_meta, read_crop_pixels
+    from msdoas.embedding import (TrainSettings, embed, load_model, resolve_device, use_bf16,
+                                  write_features)
+    settings = TrainSettings.from_config(json.loads(args.settings))
+    device = resolve_device(args.device)
+    model = load_model(args.model, device, expected=settings.arch)
+    meta = read_crop_meta(args.crops)
+    split = pd.read_parquet(args.split)
+    split_of = {(s, int(i)): sp for s, i, sp in zip(split["seq"], split["id"], split["split"])}
+    labels = np.array([split_of.get((s, int(i)), "") for s, i in zip(meta["seq"], meta["id"])])
+    if (labels == "").any():
+        raise SystemExit(f"{args.crops}: identities missing from {args.split}; rebuild it")
+    bf16 = use_bf16(settings.bf16, device)
+    features = embed(model, read_crop_pixels(args.crops), device, settings.inference_batch,
+                     bf16=bf16, progress=not args.quiet)
+    write_features(args.out, meta, labels, features)
+    log.info("%d features written to %s (bf16 %s)", len(meta), args.out, bf16)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m msdoas", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -85,6 +165,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("crops", help="cut 64x128 gt crops of one sequence to Parquet")
+    p.add_argument("--sequence-dir", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--classes", type=int, nargs="+", default=[1])
+    p.add_argument("--min-visibility", type=float, default=0.0)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_crops)
+
+    p = sub.add_parser("split", help="split identities into train / val / test")
+    p.add_argument("--crops", type=Path, nargs="+", required=True)
+    p.add_argument("--folders", nargs="+", required=True,
+                   help="the dataset folder (train/test) of each crops file")
+    p.add_argument("--val-fraction", type=float, default=0.15)
+    p.add_argument("--test-fraction", type=float, default=0.25)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_split)
+
+    p = sub.add_parser("train-embedding", help="Siamese training of the VGG11 embedding")
+    p.add_argument("--crops", type=Path, nargs="+", required=True)
+    p.add_argument("--split", type=Path, required=True)
+    p.add_argument("--settings", required=True, help="the embedding section as JSON")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="auto")
+    p.add_argument("--out-model", type=Path, required=True)
+    p.add_argument("--out-history", type=Path, required=True)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train_embedding)
+
+    p = sub.add_parser("embed", help="features of every crop of one sequence")
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--crops", type=Path, required=True)
+    p.add_argument("--split", type=Path, required=True)
+    p.add_argument("--settings", required=True, help="the embedding section as JSON")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_embed)
 
     p = sub.add_parser("preview", help="render frames with gt boxes to a JPEG sheet")
     p.add_argument("--sequence-dir", type=Path, required=True)

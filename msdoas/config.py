@@ -54,6 +54,10 @@ def _semantic_checks(config: dict[str, Any]) -> list[str]:
         if low > high:
             problems.append(f"config key 'synth.{key}': [{low}, {high}] has min > max. "
                             "Allowed: [min, max] with min <= max")
+    m_pos, m_neg = config["embedding"]["margins"]
+    if not m_pos < m_neg:
+        problems.append(f"config key 'embedding.margins': [{m_pos}, {m_neg}] needs the positive "
+                        "margin below the negative one. Allowed: 0 <= m+ < m- <= 1")
     return problems
 
 

@@ -7,6 +7,7 @@ rules see the same :class:`SequenceRef` list and the same MOTChallenge paths.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -78,3 +79,31 @@ def synth_job(config: dict[str, Any], base: str) -> str:
     settings = synth_settings(config)
     plan = next(p for p in plan_sequences(settings, config["seed"]) if p.name == base)
     return job_to_json(plan, settings, config["seed"])
+
+
+def by_base(refs: list[SequenceRef]) -> dict[str, SequenceRef]:
+    """Unique sequences keyed by their base name (the key of crops and features files)."""
+    table: dict[str, SequenceRef] = {}
+    for ref in refs:
+        if ref.base in table:
+            raise ValueError(f"two sequences are both called {ref.base} "
+                             f"({table[ref.base].path} and {ref.path}): rename one")
+        table[ref.base] = ref
+    return table
+
+
+_EMBEDDING_INFERENCE_KEYS = ("bf16", "inference_batch")
+_EMBEDDING_ARCH_KEYS = ("width", "fc", "batch_norm")
+
+
+def embedding_training_json(config: dict[str, Any]) -> str:
+    """What training depends on (inference-only keys left out, so they rerun only features)."""
+    section = {k: v for k, v in config["embedding"].items()
+               if k not in _EMBEDDING_INFERENCE_KEYS}
+    return json.dumps(section, sort_keys=True)
+
+
+def embedding_inference_json(config: dict[str, Any]) -> str:
+    """What feature extraction depends on besides the model file."""
+    keys = _EMBEDDING_ARCH_KEYS + _EMBEDDING_INFERENCE_KEYS
+    return json.dumps({k: config["embedding"][k] for k in keys}, sort_keys=True)

@@ -17,3 +17,24 @@ synth:
 preview:
   sequences: 1
   frames: 2
+crops:
+  classes: [1]
+  min_visibility: 0.3
+split:
+  val_fraction: 0.2
+  test_fraction: 0.25
+embedding:
+  width: 0.0625
+  fc: 64
+  batch_norm: true
+  epochs: 1
+  anchors_per_epoch: 128
+  batch_size: 32
+  lr: 0.003
+  weight_decay: 0.0005
+  max_frame_gap: 16
+  margins: [0.3, 0.7]
+  augment: true
+  val_pairs: 64
+  bf16: auto
+  inference_batch: 256

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import yaml
 
@@ -36,17 +37,22 @@ def job_counts(output: str) -> dict[str, int]:
 def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
     out = snakemake(tmp_path, "-n", "all")
     counts = job_counts(out.stdout)
-    assert counts == {"synth_sequence": 14, "preview": 2, "all": 1}, out.stdout[-2000:]
+    assert counts == {"synth_sequence": 14, "preview": 2, "crops": 14, "identity_split": 1,
+                      "train_embedding": 1, "embed_features": 14, "all": 1}, out.stdout[-2000:]
 
 
 def test_a_real_root_runs_with_no_generation(tmp_path, real_root):
     config = tmp_path / "real.yaml"
     config.write_text(yaml.safe_dump({"dataset": {"root": str(real_root), "splits": ["train"]},
                                       "preview": {"sequences": 3, "frames": 2}}))
-    out = snakemake(tmp_path, "all", "--configfile", str(config))
-    for name in ("MOT17-02-FRCNN-mini", "TUD-Campus", "TUD-Stadtmitte"):
-        assert (tmp_path / "results" / "preview" / f"{name}.jpg").stat().st_size > 10_000
-    assert "synth_sequence" not in out.stdout + out.stderr
+    out = snakemake(tmp_path, "-n", "all", "--configfile", str(config))
+    assert "synth_sequence" not in out.stdout
+    counts = job_counts(out.stdout)
+    assert counts["crops"] == 3 and counts["embed_features"] == 3 and counts["preview"] == 3
+    previews = [f"results/preview/{n}.jpg" for n in ("MOT17-02-FRCNN-mini", "TUD-Campus")]
+    snakemake(tmp_path, *previews, "--configfile", str(config))
+    for preview in previews:
+        assert (tmp_path / preview).stat().st_size > 10_000
 
 
 def test_invalid_config_fails_before_any_job(tmp_path):
@@ -64,6 +70,10 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
         f"SYN-0{i}-{d}" for i in (1, 2) for d in ("DPM", "FRCNN", "SDP")]
     assert (tmp_path / "results" / "preview" / "SYN-01-FRCNN.jpg").is_file()
     assert (tmp_path / "results" / "logs" / "synth" / "train-SYN-01.log").read_text()
+    features = pd.read_parquet(tmp_path / "results" / "features" / "SYN-01.parquet")
+    assert len(features["feature"].iloc[0]) == 1000
+    assert set(features["split"]) <= {"train", "val"}
+    assert (tmp_path / "results" / "embedding" / "model.pt").stat().st_size > 0
     # Nothing to do on a second run.
     again = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG))
     assert job_counts(again.stdout) == {}, again.stdout[-2000:]
@@ -75,11 +85,18 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
         edited.write_text(yaml.safe_dump(edited_config))
         return job_counts(snakemake(tmp_path, "-n", "all", "--configfile", str(edited)).stdout)
 
+    downstream = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3}
     assert dry_run_with("preview", "frames", 3) == {"preview": 1, "all": 1}
     assert dry_run_with("synth", "noise_sigma", 2.0) == {"synth_sequence": 3, "preview": 1,
-                                                          "all": 1}
-    # One more test sequence adds one job and leaves the others alone.
-    assert dry_run_with("synth", "test_sequences", 2) == {"synth_sequence": 1, "all": 1}
+                                                          "all": 1, **downstream}
+    assert dry_run_with("crops", "min_visibility", 0.5) == {"all": 1, **downstream}
+    assert dry_run_with("embedding", "epochs", 2) == {"train_embedding": 1,
+                                                     "embed_features": 3, "all": 1}
+    assert dry_run_with("embedding", "inference_batch", 64) == {"embed_features": 3, "all": 1}
+    # One more test sequence adds its own jobs; the split changes, so training reruns.
+    assert dry_run_with("synth", "test_sequences", 2) == {
+        "synth_sequence": 1, "crops": 1, "identity_split": 1, "train_embedding": 1,
+        "embed_features": 4, "all": 1}
     # A seed given on the command line is an integer and reruns everything.
     seeded = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG),
                        "--config", "seed=4")

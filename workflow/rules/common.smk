@@ -4,6 +4,9 @@ from msdoas import pipeline
 SEQUENCES = pipeline.sequences(config)
 UNIQUE_SEQUENCES = pipeline.unique_sequences(config)
 SEQUENCE_BY_NAME = {ref.name: ref for ref in SEQUENCES}
+UNIQUE_BY_BASE = pipeline.by_base(UNIQUE_SEQUENCES)
+CROPS = expand("results/crops/{seq}.parquet", seq=list(UNIQUE_BY_BASE))
+FEATURES = expand("results/features/{seq}.parquet", seq=list(UNIQUE_BY_BASE))
 SYNTHETIC = pipeline.is_synthetic(config)
 SYNTH_ROOT = pipeline.SYNTH_ROOT
 DETECTORS = config["synth"]["detectors"]

@@ -5,7 +5,7 @@ description: >
   typo fails before any job starts instead of being silently ignored.
 type: object
 additionalProperties: false
-required: [seed, device, dataset, synth, preview]
+required: [seed, device, dataset, synth, preview, crops, split, embedding]
 properties:
   seed:
     description: One seed for every random step; the same config and seed give the same artifacts.
@@ -114,3 +114,62 @@ properties:
         type: integer
         minimum: 1
         maximum: 16
+  crops:
+    description: Person crops from gt boxes (64x128 RGB).
+    type: object
+    additionalProperties: false
+    required: [classes, min_visibility]
+    properties:
+      classes:
+        description: gt classes cut; pedestrians (1) need consider != 0, other classes (e.g. 7) are taken whatever their flag.
+        type: array
+        minItems: 1
+        uniqueItems: true
+        items: {type: integer, minimum: 1, maximum: 13}
+      min_visibility:
+        description: gt rows with visibility below this are not cut.
+        type: number
+        minimum: 0
+        maximum: 1
+  split:
+    description: The identity split (train / val / test), made once from the seed.
+    type: object
+    additionalProperties: false
+    required: [val_fraction, test_fraction]
+    properties:
+      val_fraction:
+        description: Share of train-folder identities held out for validation.
+        type: number
+        minimum: 0
+        maximum: 0.9
+      test_fraction:
+        description: Share of train-folder identities used for test when no test-folder sequence has gt.
+        type: number
+        minimum: 0
+        maximum: 0.9
+  embedding:
+    description: The VGG11-based embedding and its Siamese training.
+    type: object
+    additionalProperties: false
+    required: [width, fc, batch_norm, epochs, anchors_per_epoch, batch_size, lr, weight_decay,
+               max_frame_gap, margins, augment, val_pairs, bf16, inference_batch]
+    properties:
+      width: {description: "Conv channel multiplier (1.0 = paper, 64..512 channels).", type: number, exclusiveMinimum: 0, maximum: 4}
+      fc: {description: "FC-6/FC-7 size (paper 4096); FC-8 gives 1000.", type: integer, minimum: 8, maximum: 16384}
+      batch_norm: {description: BatchNorm after each conv (VGG11-BN)., type: boolean}
+      epochs: {description: Training epochs; the best on val is kept., type: integer, minimum: 1, maximum: 1000}
+      anchors_per_epoch: {description: Anchors per epoch (each gives one positive and one negative pair)., type: integer, minimum: 1}
+      batch_size: {description: Anchors per optimisation step., type: integer, minimum: 2, maximum: 4096}
+      lr: {description: Adam learning rate (cosine decay)., type: number, exclusiveMinimum: 0, maximum: 1}
+      weight_decay: {description: L2 weight decay., type: number, minimum: 0, maximum: 1}
+      max_frame_gap: {description: Frames at most between a positive and its anchor., type: integer, minimum: 1, maximum: 1000}
+      margins:
+        description: "N2M loss margins [positive, negative] on tanh(d/2), 0 <= m+ < m- <= 1."
+        type: array
+        minItems: 2
+        maxItems: 2
+        items: {type: number, minimum: 0, maximum: 1}
+      augment: {description: Random flips and photometric jitter in training., type: boolean}
+      val_pairs: {description: Balanced val pairs scored each epoch., type: integer, minimum: 2}
+      bf16: {description: "Feature extraction in bf16: auto (where the CPU/GPU has it natively), true, false.", enum: [auto, true, false]}
+      inference_batch: {description: Crops per inference batch., type: integer, minimum: 1, maximum: 65536}

@@ -1,0 +1,138 @@
+"""Person crops from gt boxes: 64x128 (W x H) RGB, stored in Parquet.
+
+Which rows: pedestrians (class 1) with ``consider != 0``; other classes listed in
+``crops.classes`` (e.g. 7, static person, which MOT17 marks ``consider = 0``) are taken
+whatever their flag. Rows below ``crops.min_visibility`` are dropped.
+
+Boxes are clipped to the image and the clipped part is resized to 64x128 (no padding):
+a person cut by the border keeps what was seen, at the cost of an aspect change. Boxes whose
+clipped part is under 2 pixels wide or high are dropped and counted in the log.
+
+Parquet schema of ``results/crops/<seq>.parquet`` (one row per crop, sorted by frame, id):
+
+===========  ==========================  ====================================================
+column       type                        meaning
+===========  ==========================  ====================================================
+seq          string                      sequence (without detector suffix), e.g. SYN-03
+frame        int32                       frame number (1-based)
+id           int32                       gt identity within the sequence
+x, y, w, h   float64                     the gt box as in gt.txt (1-based pixels, unclipped)
+visibility   float32                     gt visibility
+pixels       fixed_size_binary[24576]    uint8 RGB, row-major shape (128, 64, 3)
+===========  ==========================  ====================================================
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence as SequenceType
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from msdoas import mot
+from msdoas.atomic import atomic_path
+from msdoas.errors import MotFormatError
+
+log = logging.getLogger(__name__)
+
+CROP_WIDTH, CROP_HEIGHT = 64, 128
+CROP_BYTES = CROP_WIDTH * CROP_HEIGHT * 3
+META_COLUMNS = ["seq", "frame", "id", "x", "y", "w", "h", "visibility"]
+
+CROP_SCHEMA = pa.schema([
+    ("seq", pa.string()), ("frame", pa.int32()), ("id", pa.int32()),
+    ("x", pa.float64()), ("y", pa.float64()), ("w", pa.float64()), ("h", pa.float64()),
+    ("visibility", pa.float32()), ("pixels", pa.binary(CROP_BYTES)),
+])
+
+
+def select_rows(gt: pd.DataFrame, classes: SequenceType[int], min_visibility: float
+                ) -> pd.DataFrame:
+    """The gt rows that become crops (see the module docstring for the rule)."""
+    cls = gt["class"].to_numpy()
+    wanted = np.isin(cls, list(classes))
+    considered = (gt["consider"].to_numpy() != 0) | (cls != mot.PEDESTRIAN)
+    visible = gt["visibility"].to_numpy(np.float64) >= float(min_visibility)
+    return gt[wanted & considered & visible]
+
+
+def clip_boxes(x: np.ndarray, y: np.ndarray, w: np.ndarray, h: np.ndarray, width: int,
+               height: int) -> np.ndarray:
+    """1-based MOT boxes -> 0-based [x0, y0, x1, y1) integer pixel ranges inside the image."""
+    x0 = np.clip(np.floor(x - 1), 0, width).astype(np.int64)
+    y0 = np.clip(np.floor(y - 1), 0, height).astype(np.int64)
+    x1 = np.clip(np.ceil(x - 1 + w), 0, width).astype(np.int64)
+    y1 = np.clip(np.ceil(y - 1 + h), 0, height).astype(np.int64)
+    return np.stack([x0, y0, x1, y1], axis=1)
+
+
+def extract_crops(seq: mot.Sequence, classes: SequenceType[int], min_visibility: float,
+                  progress: bool = True) -> tuple[pd.DataFrame, np.ndarray]:
+    """Read each frame once and cut all its crops: (meta columns, (n, 128, 64, 3) pixels)."""
+    gt = seq.read_gt()
+    rows = select_rows(gt, classes, min_visibility).sort_values(["frame", "id"])
+    boxes = clip_boxes(rows["x"].to_numpy(), rows["y"].to_numpy(), rows["w"].to_numpy(),
+                       rows["h"].to_numpy(), seq.info.im_width, seq.info.im_height)
+    large = ((boxes[:, 2] - boxes[:, 0]) >= 2) & ((boxes[:, 3] - boxes[:, 1]) >= 2)
+    if (~large).any():
+        log.info("%s: %d boxes dropped (under 2 pixels inside the image)", seq.name,
+                 int((~large).sum()))
+    rows, boxes = rows[large], boxes[large]
+    pixels = np.empty((len(rows), CROP_HEIGHT, CROP_WIDTH, 3), np.uint8)
+    frames = rows["frame"].to_numpy()
+    starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]]) if len(frames) else []
+    ends = list(starts[1:]) + [len(frames)]
+    for start, end in tqdm(list(zip(starts, ends)), desc=f"crops {seq.base}", unit="frame",
+                           disable=not progress, mininterval=2.0):
+        path = seq.image_path(int(frames[start]))
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise MotFormatError(path, None, "frame image missing or unreadable",
+                                 "restore the image (every gt frame needs one)")
+        if image.shape[:2] != (seq.info.im_height, seq.info.im_width):
+            raise MotFormatError(path, None, f"image is {image.shape[1]}x{image.shape[0]}, "
+                                 f"seqinfo.ini says {seq.info.im_width}x{seq.info.im_height}",
+                                 "fix imWidth/imHeight in seqinfo.ini")
+        for k in range(start, end):
+            x0, y0, x1, y1 = boxes[k]
+            patch = cv2.resize(image[y0:y1, x0:x1], (CROP_WIDTH, CROP_HEIGHT),
+                               interpolation=cv2.INTER_AREA)
+            pixels[k] = cv2.cvtColor(patch, cv2.COLOR_BGR2RGB)
+    meta = rows[["frame", "id", "x", "y", "w", "h", "visibility"]].reset_index(drop=True)
+    meta.insert(0, "seq", seq.base)
+    return meta, pixels
+
+
+def write_crops(path: str | Path, meta: pd.DataFrame, pixels: np.ndarray) -> None:
+    if pixels.shape != (len(meta), CROP_HEIGHT, CROP_WIDTH, 3) or pixels.dtype != np.uint8:
+        raise ValueError(f"pixels must be uint8 of shape ({len(meta)}, 128, 64, 3), "
+                         f"got {pixels.dtype} {pixels.shape}")
+    columns = {c: pa.array(meta[c].to_numpy(), type=CROP_SCHEMA.field(c).type)
+               for c in META_COLUMNS}
+    columns["pixels"] = pa.FixedSizeBinaryArray.from_buffers(
+        pa.binary(CROP_BYTES), len(meta), [None, pa.py_buffer(np.ascontiguousarray(pixels))])
+    table = pa.table(columns, schema=CROP_SCHEMA)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, row_group_size=4096, compression="zstd",
+                       compression_level=3)
+
+
+def read_crop_meta(path: str | Path) -> pd.DataFrame:
+    """The crop table without pixels (cheap)."""
+    return pq.read_table(path, columns=META_COLUMNS).to_pandas()
+
+
+def read_crop_pixels(path: str | Path, rows: np.ndarray | None = None) -> np.ndarray:
+    """Pixels as a (n, 128, 64, 3) uint8 array, optionally only the given row positions."""
+    column = pq.read_table(path, columns=["pixels"]).column("pixels").combine_chunks()
+    n = len(column)
+    data = np.frombuffer(column.buffers()[1], np.uint8, count=n * CROP_BYTES,
+                         offset=column.offset * CROP_BYTES)
+    pixels = data.reshape(n, CROP_HEIGHT, CROP_WIDTH, 3)
+    return pixels[rows] if rows is not None else pixels.copy()

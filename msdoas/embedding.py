@@ -1,0 +1,491 @@
+"""The VGG11-based appearance embedding (paper Table 1), Siamese training with the normalised
+double-margin contrastive loss, batched feature extraction and the single-shot DoAS.
+
+Architecture (input 128x64 RGB): conv3x3 64, pool, conv 128, pool, conv 256 x2, pool,
+conv 512 x2, pool, conv 512 x2, pool, FC-6 4096, FC-7 4096, FC-8 1000 (no softmax), ReLU
+after every hidden layer. ``width`` scales the conv channels and ``fc`` the FC-6/7 size so
+the embedded default trains on two CPU cores; ``width=1, fc=4096`` is the paper's net.
+``batch_norm`` adds BatchNorm after each conv (VGG11-BN), which trains from scratch far more
+reliably than the plain VGG11 on a small dataset.
+
+Parquet schema of ``results/features/<seq>.parquet`` (one row per crop, same order as
+``results/crops/<seq>.parquet``): the crop columns without pixels (seq, frame, id, x, y, w,
+h, visibility), ``crop_index`` (int64, row in the crops file), ``split`` (string: train, val
+or test) and ``feature`` (fixed_size_list<float32>[1000]).
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from msdoas.atomic import atomic_path
+from msdoas.errors import MsdoasError
+from msdoas.evaluation import max_accuracy
+
+log = logging.getLogger(__name__)
+
+FEATURE_DIM = 1000
+VGG11_PLAN: tuple[int | str, ...] = (64, "M", 128, "M", 256, 256, "M", 512, 512, "M", 512, 512,
+                                     "M")
+MODEL_FORMAT = "msdoas-embedding/1"
+
+
+class ModelFileError(MsdoasError):
+    """A model file is unreadable, of another kind, or does not fit the configured net."""
+
+
+@dataclass(frozen=True)
+class EmbeddingArch:
+    width: float = 1.0
+    fc: int = 4096
+    batch_norm: bool = False
+
+    def conv_channels(self) -> list[int]:
+        return [max(4, int(round(c * self.width))) for c in VGG11_PLAN if c != "M"]
+
+
+class VGG11Embedding(nn.Module):
+    """uint8 (N, 3, 128, 64) or float images -> (N, 1000) features."""
+
+    def __init__(self, arch: EmbeddingArch) -> None:
+        super().__init__()
+        self.arch = arch
+        layers: list[nn.Module] = []
+        channels = 3
+        widths = iter(arch.conv_channels())
+        for item in VGG11_PLAN:
+            if item == "M":
+                layers.append(nn.MaxPool2d(2, 2))
+                continue
+            out = next(widths)
+            layers.append(nn.Conv2d(channels, out, 3, padding=1, bias=not arch.batch_norm))
+            if arch.batch_norm:
+                layers.append(nn.BatchNorm2d(out))
+            layers.append(nn.ReLU(inplace=True))
+            channels = out
+        self.features = nn.Sequential(*layers)
+        self.fc6 = nn.Linear(channels * 4 * 2, arch.fc)
+        self.fc7 = nn.Linear(arch.fc, arch.fc)
+        self.fc8 = nn.Linear(arch.fc, FEATURE_DIM)
+        self.relu = nn.ReLU(inplace=True)
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):
+                nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(module, nn.Linear):
+                nn.init.kaiming_uniform_(module.weight, nonlinearity="relu")
+                nn.init.zeros_(module.bias)
+        # Small output weights: initial distances sit where tanh(d/2) is not saturated.
+        nn.init.normal_(self.fc8.weight, std=0.3 / math.sqrt(arch.fc))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        x = images.float() * (1.0 / 255.0) if images.dtype == torch.uint8 else images
+        x = (x - 0.45) * 4.0
+        x = self.features(x).flatten(1)
+        # Under bf16 autocast the FC head (~1-3% of the FLOPs) stays in fp32: it cuts the
+        # bf16 feature error by a third.
+        with torch.autocast(x.device.type, enabled=False):
+            x = x.float()
+            return self.fc8(self.relu(self.fc7(self.relu(self.fc6(x)))))
+
+
+def layer_shapes(model: VGG11Embedding) -> list[tuple[str, tuple[int, ...]]]:
+    """(layer, output shape C x H x W or features) for one 128x64 input, as in Table 1."""
+    shapes = []
+    x = torch.zeros(1, 3, 128, 64)
+    conv, pool = 0, 0
+    block_of = [1, 2, 3, 3, 4, 4, 5, 5]
+    within = [1, 1, 1, 2, 1, 2, 1, 2]
+    with torch.no_grad():
+        for module in model.features:
+            x = module(x)
+            if isinstance(module, nn.Conv2d):
+                shapes.append((f"Conv-{block_of[conv]}-{within[conv]}", tuple(x.shape[1:])))
+                conv += 1
+            elif isinstance(module, nn.MaxPool2d):
+                pool += 1
+                shapes.append((f"Pool-{pool}", tuple(x.shape[1:])))
+        x = x.flatten(1)
+        for name in ("fc6", "fc7", "fc8"):
+            x = getattr(model, name)(x)
+            shapes.append((f"FC-{name[2]}", tuple(x.shape[1:])))
+    return shapes
+
+
+def flops_per_crop(arch: EmbeddingArch) -> float:
+    """Multiply-adds x 2 of one forward pass (convolutions and FC layers)."""
+    total, h, w, c = 0.0, 128, 64, 3
+    widths = iter(arch.conv_channels())
+    for item in VGG11_PLAN:
+        if item == "M":
+            h, w = h // 2, w // 2
+        else:
+            out = next(widths)
+            total += 2.0 * h * w * out * c * 9
+            c = out
+    total += 2.0 * (c * 8 * arch.fc + arch.fc * arch.fc + arch.fc * FEATURE_DIM)
+    return total
+
+
+# --------------------------------------------------------------------------- loss and DoAS
+
+
+def n2m_loss(a: torch.Tensor, b: torch.Tensor, same: torch.Tensor, margin_pos: float = 0.3,
+             margin_neg: float = 0.7) -> torch.Tensor:
+    """Normalised double-margin contrastive loss (Gómez-Silva et al. 2017).
+
+    d = squared Euclidean distance, d^ = tanh(d / 2); positives pay max(0, d^ - m+),
+    negatives max(0, m- - d^); mean over the batch.
+    """
+    d = (a - b).pow(2).sum(dim=1)
+    dn = torch.tanh(d / 2)
+    same = same.to(dn.dtype)
+    return (same * torch.relu(dn - margin_pos) + (1 - same) * torch.relu(margin_neg - dn)).mean()
+
+
+def single_shot_doas(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Single-shot DoAS (paper Sec. 6.2): 1 - tanh(||a - b||^2 / 2), in (0, 1], 1 = identical.
+
+    Broadcasts over leading axes (features on the last axis); it is the complement of the
+    N2M-normalised distance, so the loss margins read as similarities 0.7 and 0.3.
+    """
+    d = np.square(np.asarray(a, np.float32) - np.asarray(b, np.float32)).sum(axis=-1)
+    return 1.0 - np.tanh(d / 2.0)
+
+
+# --------------------------------------------------------------------------- pairs
+
+
+@dataclass(frozen=True)
+class CropSet:
+    """Crops of one split: pixels (n, 128, 64, 3) uint8, identity codes and frames."""
+
+    pixels: np.ndarray
+    identity: np.ndarray  # int64 code of (seq, id)
+    frame: np.ndarray
+
+
+def sample_pairs(crops: CropSet, anchors: int, max_gap: int, rng: np.random.Generator
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(anchor, positive, negative) crop indices, one positive and one negative per anchor.
+
+    A positive is another crop of the anchor's identity at most ``max_gap`` frames away;
+    a negative is a crop of any other identity (any sequence). Anchors without a partner
+    within the gap are never drawn.
+    """
+    key = crops.identity.astype(np.int64) * 10_000_000 + crops.frame.astype(np.int64)
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    lo = np.searchsorted(sorted_key, sorted_key - max_gap, side="left")
+    hi = np.searchsorted(sorted_key, sorted_key + max_gap, side="right")
+    usable = np.flatnonzero(hi - lo >= 2)
+    if len(usable) == 0 or len(np.unique(crops.identity)) < 2:
+        raise ValueError("no positive pairs: every identity needs two crops within the frame "
+                         "gap, and there must be two identities")
+    pick = usable[rng.integers(len(usable), size=anchors)]
+    span = hi[pick] - lo[pick] - 1
+    partner = lo[pick] + np.floor(rng.random(anchors) * span).astype(np.int64)
+    partner += partner >= pick  # skip the anchor itself
+    anchor_idx, positive_idx = order[pick], order[partner]
+    negative_idx = rng.integers(len(key), size=anchors)
+    clash = crops.identity[negative_idx] == crops.identity[anchor_idx]
+    while clash.any():
+        negative_idx[clash] = rng.integers(len(key), size=int(clash.sum()))
+        clash = crops.identity[negative_idx] == crops.identity[anchor_idx]
+    return anchor_idx, positive_idx, negative_idx
+
+
+# --------------------------------------------------------------------------- training
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """The ``embedding`` section of config.yaml."""
+
+    width: float = 0.125
+    fc: int = 256
+    batch_norm: bool = True
+    epochs: int = 4
+    anchors_per_epoch: int = 4000
+    batch_size: int = 64
+    lr: float = 0.001
+    weight_decay: float = 0.0005
+    max_frame_gap: int = 16
+    margins: tuple[float, float] = (0.3, 0.7)
+    augment: bool = True
+    val_pairs: int = 2000
+    bf16: str | bool = "auto"
+    inference_batch: int = 256
+
+    @classmethod
+    def from_config(cls, section: dict[str, Any]) -> "TrainSettings":
+        known = {f.name for f in fields(cls)}
+        unknown = set(section) - known
+        if unknown:
+            raise KeyError(f"unknown embedding settings: {sorted(unknown)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in section.items()})
+
+    @property
+    def arch(self) -> EmbeddingArch:
+        return EmbeddingArch(width=self.width, fc=self.fc, batch_norm=self.batch_norm)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise MsdoasError("device: cuda was asked for, but no CUDA device is available "
+                          "(set device: auto or cpu)")
+    return torch.device(name)
+
+
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def _to_tensor(pixels: np.ndarray, device: torch.device) -> torch.Tensor:
+    """(n, 128, 64, 3) uint8 -> (n, 3, 128, 64) uint8 in channels_last memory."""
+    tensor = torch.from_numpy(np.ascontiguousarray(pixels)).to(device)
+    return tensor.permute(0, 3, 1, 2)
+
+
+def _augment(batch: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Random horizontal flips and brightness/contrast jitter, per image."""
+    x = batch.float() * (1.0 / 255.0)
+    n = x.shape[0]
+    flip = torch.rand(n, generator=generator) < 0.5
+    x = torch.where(flip.view(n, 1, 1, 1).to(x.device), x.flip(3), x)
+    gain = 0.8 + 0.4 * torch.rand(n, 1, 1, 1, generator=generator)
+    offset = 0.1 * (torch.rand(n, 1, 1, 1, generator=generator) - 0.5)
+    return (x * gain.to(x.device) + offset.to(x.device)).clamp(0, 1)
+
+
+def pair_scores(model: VGG11Embedding, crops: CropSet, pairs: tuple[np.ndarray, np.ndarray],
+                device: torch.device, batch: int = 256) -> np.ndarray:
+    """Single-shot DoAS of each (i, j) pair of crops."""
+    first = embed(model, crops.pixels[pairs[0]], device, batch=batch)
+    second = embed(model, crops.pixels[pairs[1]], device, batch=batch)
+    return single_shot_doas(first, second)
+
+
+def fixed_val_pairs(crops: CropSet, n_pairs: int, max_gap: int, seed: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Balanced val pairs (first, second, same), the same for every epoch."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x7A1]))
+    half = max(1, n_pairs // 2)
+    anchor, positive, negative = sample_pairs(crops, half, max_gap, rng)
+    first = np.r_[anchor, anchor]
+    second = np.r_[positive, negative]
+    same = np.r_[np.ones(half, bool), np.zeros(half, bool)]
+    return first, second, same
+
+
+def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed: int,
+                    device: torch.device, progress: bool = True
+                    ) -> tuple[VGG11Embedding, pd.DataFrame]:
+    """Siamese training; keeps the epoch with the best val pair accuracy.
+
+    Each step takes ``batch_size`` anchors with one positive and one negative each, so
+    pairs are balanced 1:1; the three images go through the shared network together.
+    """
+    seed_everything(seed)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xE3B]))
+    generator = torch.Generator().manual_seed(seed)
+    model = VGG11Embedding(settings.arch).to(device).to(memory_format=torch.channels_last)
+    optimiser = torch.optim.Adam(model.parameters(), lr=settings.lr,
+                                 weight_decay=settings.weight_decay)
+    steps = max(1, settings.anchors_per_epoch // settings.batch_size)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, settings.epochs * steps)
+    val_first, val_second, val_same = fixed_val_pairs(val, settings.val_pairs,
+                                                      settings.max_frame_gap, seed)
+    history, best_state, best_accuracy = [], None, -1.0
+    m_pos, m_neg = settings.margins
+    for epoch in range(1, settings.epochs + 1):
+        started = time.perf_counter()
+        model.train()
+        anchor, positive, negative = sample_pairs(train, steps * settings.batch_size,
+                                                  settings.max_frame_gap, rng)
+        losses = []
+        bar = tqdm(range(steps), desc=f"embedding epoch {epoch}/{settings.epochs}",
+                   unit="batch", disable=not progress, mininterval=2.0)
+        for step in bar:
+            part = slice(step * settings.batch_size, (step + 1) * settings.batch_size)
+            index = np.concatenate([anchor[part], positive[part], negative[part]])
+            images = _to_tensor(train.pixels[index], device)
+            images = _augment(images, generator) if settings.augment else images
+            images = images.contiguous(memory_format=torch.channels_last)
+            feats = model(images)
+            a, p, n = feats.chunk(3)
+            same = torch.cat([torch.ones(len(a)), torch.zeros(len(a))]).to(device)
+            loss = n2m_loss(torch.cat([a, a]), torch.cat([p, n]), same, m_pos, m_neg)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            scheduler.step()
+            losses.append(float(loss.detach()))
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
+        model.eval()
+        scores = pair_scores(model, val, (val_first, val_second), device,
+                             settings.inference_batch)
+        accuracy, threshold = max_accuracy(scores, val_same)
+        val_loss = float(np.mean(np.where(val_same, np.maximum(0, (1 - scores) - m_pos),
+                                          np.maximum(0, m_neg - (1 - scores)))))
+        history.append({"epoch": epoch, "train_loss": float(np.mean(losses)),
+                        "val_loss": val_loss, "val_accuracy": accuracy,
+                        "val_threshold": threshold, "seconds": time.perf_counter() - started})
+        log.info("epoch %d: train loss %.4f, val loss %.4f, val pair accuracy %.4f "
+                 "(threshold %.3f), %.1f s", epoch, history[-1]["train_loss"], val_loss,
+                 accuracy, threshold, history[-1]["seconds"])
+        if accuracy > best_accuracy:
+            best_accuracy, best_state = accuracy, copy.deepcopy(model.state_dict())
+    model.load_state_dict(best_state)
+    model.eval()
+    return model, pd.DataFrame(history)
+
+
+# --------------------------------------------------------------------------- inference
+
+
+def bf16_supported(device: torch.device) -> bool:
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    probe = getattr(torch.cpu, "_is_avx512_bf16_supported", None)
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    return bool((probe and probe()) or (amx and amx()))
+
+
+def use_bf16(setting: str | bool, device: torch.device) -> bool:
+    """``bf16: auto`` uses bf16 where the CPU or GPU computes it natively."""
+    if setting == "auto":
+        return bf16_supported(device)
+    return bool(setting)
+
+
+@torch.no_grad()
+def embed(model: VGG11Embedding, pixels: np.ndarray, device: torch.device, batch: int = 256,
+          bf16: bool = False, progress: bool = False) -> np.ndarray:
+    """Features of (n, 128, 64, 3) uint8 crops, in eval mode, batched."""
+    model.eval()
+    out = np.empty((len(pixels), FEATURE_DIM), np.float32)
+    for start in tqdm(range(0, len(pixels), batch), desc="embed", unit="batch",
+                      disable=not progress, mininterval=2.0):
+        images = _to_tensor(pixels[start:start + batch], device)
+        images = images.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            feats = model(images)
+        out[start:start + len(images)] = feats.float().cpu().numpy()
+    return out
+
+
+# --------------------------------------------------------------------------- model files
+
+
+def save_model(path: str | Path, model: VGG11Embedding) -> None:
+    payload = {"format": MODEL_FORMAT, "arch": asdict(model.arch),
+               "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}}
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def load_model(path: str | Path, device: torch.device,
+               expected: EmbeddingArch | None = None) -> VGG11Embedding:
+    """Load with ``weights_only=True`` (a model file is data, never code)."""
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location=device, weights_only=True)
+    except FileNotFoundError:
+        raise ModelFileError(f"{path}: model file not found; train it first "
+                             "(snakemake results/embedding/model.pt)") from None
+    except Exception as exc:  # torch raises many types for a corrupt or foreign file
+        raise ModelFileError(f"{path}: not a readable model file ({exc.__class__.__name__}: "
+                             f"{str(exc)[:200]}); delete it and retrain") from None
+    if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
+        raise ModelFileError(f"{path}: not an msdoas embedding model (format "
+                             f"{payload.get('format') if isinstance(payload, dict) else '?'!r}, "
+                             f"expected {MODEL_FORMAT!r})")
+    arch = EmbeddingArch(**payload["arch"])
+    if expected is not None and arch != expected:
+        raise ModelFileError(f"{path}: trained as {arch}, but the config asks for {expected}; "
+                             "retrain (snakemake reruns it when the settings change)")
+    model = VGG11Embedding(arch)
+    try:
+        model.load_state_dict(payload["state_dict"], strict=True)
+    except RuntimeError as exc:
+        raise ModelFileError(f"{path}: weights do not fit {arch}: {str(exc)[:300]}") from None
+    return model.to(device).to(memory_format=torch.channels_last).eval()
+
+
+FEATURE_SCHEMA_EXTRA = [("crop_index", pa.int64()), ("split", pa.string()),
+                        ("feature", pa.list_(pa.float32(), FEATURE_DIM))]
+
+
+def write_features(path: str | Path, meta: pd.DataFrame, split: np.ndarray,
+                   features: np.ndarray) -> None:
+    from msdoas.crops import CROP_SCHEMA, META_COLUMNS
+    if features.shape != (len(meta), FEATURE_DIM):
+        raise ValueError(f"features must be ({len(meta)}, {FEATURE_DIM}), got {features.shape}")
+    columns = {c: pa.array(meta[c].to_numpy(), type=CROP_SCHEMA.field(c).type)
+               for c in META_COLUMNS}
+    columns["crop_index"] = pa.array(np.arange(len(meta), dtype=np.int64))
+    columns["split"] = pa.array(split.astype(str), type=pa.string())
+    flat = pa.array(np.ascontiguousarray(features, np.float32).reshape(-1), type=pa.float32())
+    columns["feature"] = pa.FixedSizeListArray.from_arrays(flat, FEATURE_DIM)
+    schema = pa.schema([CROP_SCHEMA.field(c) for c in META_COLUMNS] + FEATURE_SCHEMA_EXTRA)
+    with atomic_path(path) as tmp:
+        pq.write_table(pa.table(columns, schema=schema), tmp, row_group_size=8192)
+
+
+def read_features(path: str | Path) -> tuple[pd.DataFrame, np.ndarray]:
+    """(meta columns, (n, 1000) float32 features) of a features Parquet file."""
+    table = pq.read_table(path)
+    column = table.column("feature").combine_chunks()
+    values = column.flatten().to_numpy(zero_copy_only=False).reshape(-1, FEATURE_DIM)
+    return table.drop(["feature"]).to_pandas(), values
+
+
+def load_split_crops(crop_paths: list[str | Path], split_table: pd.DataFrame,
+                     splits: tuple[str, ...]) -> dict[str, CropSet]:
+    """Crops of the wanted splits, from every sequence's crops file."""
+    from msdoas.crops import read_crop_meta, read_crop_pixels
+    codes = {(s, int(i)): k for k, (s, i) in enumerate(zip(split_table["seq"], split_table["id"]))}
+    split_of = dict(zip(codes.values(), split_table["split"]))
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {s: [] for s in splits}
+    for path in crop_paths:
+        meta = read_crop_meta(path)
+        if meta.empty:
+            continue
+        identity = np.array([codes.get((s, int(i)), -1) for s, i in zip(meta["seq"], meta["id"])])
+        if (identity < 0).any():
+            raise MsdoasError(f"{path}: identities missing from the split table; rebuild "
+                              "results/splits/identities.parquet")
+        labels = np.array([split_of[c] for c in identity])
+        wanted = np.isin(labels, splits)
+        if not wanted.any():
+            continue
+        pixels = read_crop_pixels(path, np.flatnonzero(wanted))
+        for split in splits:
+            rows = labels[wanted] == split
+            parts[split].append((pixels[rows], identity[wanted][rows],
+                                 meta["frame"].to_numpy()[wanted][rows]))
+    sets = {}
+    for split, chunks in parts.items():
+        if not chunks:
+            raise MsdoasError(f"no crops of split {split!r}: check the identity split")
+        sets[split] = CropSet(pixels=np.concatenate([c[0] for c in chunks]),
+                              identity=np.concatenate([c[1] for c in chunks]),
+                              frame=np.concatenate([c[2] for c in chunks]))
+    return sets

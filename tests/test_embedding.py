@@ -1,0 +1,195 @@
+"""The VGG11 embedding: Table 1 shapes, the N2M loss, pairs, training, bf16, model files."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from msdoas import mot
+from msdoas.crops import extract_crops
+from msdoas.embedding import (CropSet, EmbeddingArch, ModelFileError, TrainSettings,
+                              VGG11Embedding, embed, fixed_val_pairs, flops_per_crop,
+                              layer_shapes, load_model, n2m_loss, pair_scores, read_features,
+                              sample_pairs, save_model, single_shot_doas, train_embedding,
+                              write_features)
+from msdoas.evaluation import max_accuracy
+
+TABLE_1 = [  # (layer, output rows x cols x filters) from the paper, as (C, H, W) here
+    ("Conv-1-1", (64, 128, 64)), ("Pool-1", (64, 64, 32)), ("Conv-2-1", (128, 64, 32)),
+    ("Pool-2", (128, 32, 16)), ("Conv-3-1", (256, 32, 16)), ("Conv-3-2", (256, 32, 16)),
+    ("Pool-3", (256, 16, 8)), ("Conv-4-1", (512, 16, 8)), ("Conv-4-2", (512, 16, 8)),
+    ("Pool-4", (512, 8, 4)), ("Conv-5-1", (512, 8, 4)), ("Conv-5-2", (512, 8, 4)),
+    ("Pool-5", (512, 4, 2)), ("FC-6", (4096,)), ("FC-7", (4096,)), ("FC-8", (1000,)),
+]
+
+
+def test_paper_size_net_matches_table_1():
+    model = VGG11Embedding(EmbeddingArch(width=1.0, fc=4096, batch_norm=False))
+    assert layer_shapes(model) == TABLE_1
+    convs = [m for m in model.features if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == 8 and all(c.kernel_size == (3, 3) for c in convs)
+    assert sum(isinstance(m, torch.nn.ReLU) for m in model.features) == 8
+    assert 2.4e9 < flops_per_crop(model.arch) < 2.6e9  # the issue's 2.5 GFLOP per crop
+
+
+def test_scaled_net_keeps_the_layout():
+    model = VGG11Embedding(EmbeddingArch(width=0.125, fc=256, batch_norm=True))
+    shapes = layer_shapes(model)
+    assert [name for name, _ in shapes] == [name for name, _ in TABLE_1]
+    assert shapes[0][1] == (8, 128, 64) and shapes[-1][1] == (1000,)
+
+
+@pytest.mark.parametrize("b, positive, negative", [
+    ((1.0, 0.0), math.tanh(0.5) - 0.3, 0.7 - math.tanh(0.5)),  # d = 1
+    ((0.1, 0.0), 0.0, 0.7 - math.tanh(0.005)),  # close: positives pay nothing
+    ((3.0, 0.0), math.tanh(4.5) - 0.3, 0.0),  # far: negatives pay nothing
+    ((0.0, 0.0), 0.0, 0.7),  # identical
+])
+def test_n2m_loss_hand_computed(b, positive, negative):
+    a = torch.zeros(1, 2)
+    b = torch.tensor([b])
+    assert float(n2m_loss(a, b, torch.tensor([1]))) == pytest.approx(positive, abs=1e-6)
+    assert float(n2m_loss(a, b, torch.tensor([0]))) == pytest.approx(negative, abs=1e-6)
+    both = n2m_loss(torch.cat([a, a]), torch.cat([b, b]), torch.tensor([1, 0]))
+    assert float(both) == pytest.approx((positive + negative) / 2, abs=1e-6)
+
+
+def test_single_shot_doas():
+    a = np.zeros((3, 4), np.float32)
+    b = np.array([[0, 0, 0, 0], [1, 0, 0, 0], [2, 0, 0, 0]], np.float32)
+    s = single_shot_doas(a, b)
+    assert s[0] == pytest.approx(1.0)
+    assert s[1] == pytest.approx(1 - math.tanh(0.5))
+    assert s[0] > s[1] > s[2] > 0
+
+
+def test_sample_pairs_respect_identity_and_frame_gap():
+    rng = np.random.default_rng(0)
+    identity = np.repeat(np.arange(6), 40)
+    frame = np.tile(np.arange(1, 81, 2), 6)  # every other frame
+    crops = CropSet(pixels=np.zeros((len(identity), 1), np.uint8), identity=identity,
+                    frame=frame)
+    anchor, positive, negative = sample_pairs(crops, 5000, 16, rng)
+    assert (identity[anchor] == identity[positive]).all()
+    assert (anchor != positive).all()
+    assert (np.abs(frame[anchor] - frame[positive]) <= 16).all()
+    assert np.abs(frame[anchor] - frame[positive]).max() == 16
+    assert (identity[anchor] != identity[negative]).all()
+    again = sample_pairs(crops, 5000, 16, np.random.default_rng(0))
+    assert all((x == y).all() for x, y in zip((anchor, positive, negative), again))
+    with pytest.raises(ValueError, match="no positive pairs"):
+        sample_pairs(CropSet(crops.pixels[:2], np.array([0, 1]), np.array([1, 1])), 4, 16, rng)
+
+
+TINY = TrainSettings(width=0.0625, fc=64, batch_norm=True, epochs=3, anchors_per_epoch=640,
+                     batch_size=32, lr=0.003, val_pairs=400, inference_batch=128)
+
+
+@pytest.fixture(scope="module")
+def tiny_sets(small_synth):
+    """Train/val crop sets from the small synthetic train sequence, split by identity."""
+    root, _, plans, _ = small_synth
+    seq = mot.load_sequence(root / "train" / f"{plans[0].name}-FRCNN")
+    meta, pixels = extract_crops(seq, [1], 0.3, progress=False)
+    ids = meta["id"].to_numpy()
+    val_ids = np.unique(ids)[::4]
+    is_val = np.isin(ids, val_ids)
+    make = lambda m: CropSet(pixels[m], ids[m].astype(np.int64), meta["frame"].to_numpy()[m])
+    return make(~is_val), make(is_val)
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tiny_sets):
+    train, val = tiny_sets
+    torch.set_num_threads(2)
+    return train_embedding(train, val, TINY, seed=0, device=torch.device("cpu"),
+                           progress=False)
+
+
+def test_short_training_lowers_the_loss_and_beats_chance(tiny_sets, tiny_model):
+    train, val = tiny_sets
+    model, history = tiny_model
+    assert list(history.columns) == ["epoch", "train_loss", "val_loss", "val_accuracy",
+                                     "val_threshold", "seconds"]
+    assert history["train_loss"].iloc[-1] < history["train_loss"].iloc[0]
+    first, second, same = fixed_val_pairs(val, 400, 16, seed=0)
+    trained = pair_scores(model, val, (first, second), torch.device("cpu"))
+    untrained = pair_scores(VGG11Embedding(TINY.arch), val, (first, second),
+                            torch.device("cpu"))
+    trained_accuracy, _ = max_accuracy(trained, same)
+    assert trained_accuracy > 0.7
+    assert trained_accuracy > max_accuracy(untrained, same)[0]
+    assert trained_accuracy == pytest.approx(history["val_accuracy"].max())
+
+
+def test_training_is_deterministic_under_a_seed(tiny_sets, tiny_model):
+    train, val = tiny_sets
+    settings = TrainSettings(**{**TINY.__dict__, "epochs": 1, "anchors_per_epoch": 96})
+    runs = [train_embedding(train, val, settings, seed=3, device=torch.device("cpu"),
+                            progress=False) for _ in range(2)]
+    a, b = (r[0].state_dict() for r in runs)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert runs[0][1]["train_loss"].equals(runs[1][1]["train_loss"])
+
+
+def test_bf16_features_agree_with_fp32(tiny_sets):
+    """On the default architecture, briefly trained (BN statistics and weights realistic)."""
+    train, val = tiny_sets
+    default = TrainSettings()
+    settings = TrainSettings(**{**default.__dict__, "epochs": 2, "anchors_per_epoch": 640,
+                                "lr": 3e-3, "batch_size": 32, "val_pairs": 64})
+    model, _ = train_embedding(train, val, settings, seed=0, device=torch.device("cpu"),
+                               progress=False)
+    pixels = val.pixels[:128]
+    fp32 = embed(model, pixels, torch.device("cpu"))
+    bf16 = embed(model, pixels, torch.device("cpu"), bf16=True)
+    relative = np.linalg.norm(bf16 - fp32) / np.linalg.norm(fp32)
+    per_crop = np.linalg.norm(bf16 - fp32, axis=1) / np.linalg.norm(fp32, axis=1)
+    assert relative < 1e-2, (relative, per_crop.max())
+    assert np.median(per_crop) < 1e-2
+
+
+def test_model_file_round_trip_and_clear_errors(tiny_model, tmp_path):
+    model = tiny_model[0]
+    path = tmp_path / "model.pt"
+    save_model(path, model)
+    loaded = load_model(path, torch.device("cpu"), expected=TINY.arch)
+    x = torch.randint(0, 255, (4, 3, 128, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        assert torch.equal(model(x), loaded(x))
+    with pytest.raises(ModelFileError, match="config asks for"):
+        load_model(path, torch.device("cpu"), expected=EmbeddingArch(0.25, 64, True))
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(ModelFileError, match="not a readable model file"):
+        load_model(corrupt, torch.device("cpu"))
+    code = tmp_path / "code.pt"
+    torch.save({"format": "msdoas-embedding/1", "arch": np.dtype("float32")}, code)
+    with pytest.raises(ModelFileError, match="not a readable model file"):
+        load_model(code, torch.device("cpu"))  # weights_only refuses arbitrary objects
+    with pytest.raises(ModelFileError, match="not found"):
+        load_model(tmp_path / "none.pt", torch.device("cpu"))
+
+
+def test_features_parquet_schema(tmp_path):
+    import pandas as pd
+    meta = pd.DataFrame({"seq": ["S", "S"], "frame": np.array([1, 2], np.int32),
+                         "id": np.array([4, 4], np.int32), "x": [1.0, 2.0], "y": [1.0, 2.0],
+                         "w": [3.0, 3.0], "h": [6.0, 6.0],
+                         "visibility": np.array([1.0, 0.5], np.float32)})
+    features = np.random.default_rng(0).normal(size=(2, 1000)).astype(np.float32)
+    path = tmp_path / "f.parquet"
+    write_features(path, meta, np.array(["train", "val"]), features)
+    schema = pq.read_schema(path)
+    assert schema.field("feature").type == pa.list_(pa.float32(), 1000)
+    assert schema.names[-3:] == ["crop_index", "split", "feature"]
+    back_meta, back = read_features(path)
+    np.testing.assert_array_equal(back, features)
+    assert back_meta["split"].tolist() == ["train", "val"]
+    assert back_meta["crop_index"].tolist() == [0, 1]
+    assert len(pd.read_parquet(path)["feature"][0]) == 1000

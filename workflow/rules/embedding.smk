@@ -1,0 +1,45 @@
+# Stage 3, embedding: Siamese training of the VGG11-based net on train identities (model
+# selection on val pairs), then the features of every crop.
+
+
+rule train_embedding:
+    input:
+        crops=CROPS,
+        split="results/splits/identities.parquet",
+    output:
+        model="results/embedding/model.pt",
+        history="results/embedding/training.csv",
+    params:
+        settings=pipeline.embedding_training_json(config),
+        seed=config["seed"],
+        device=config["device"],
+    threads: 2
+    resources:
+        mem_mb=6000,
+    log:
+        "results/logs/embedding/train.log",
+    shell:
+        "python -m msdoas train-embedding --crops {input.crops} --split {input.split}"
+        " --settings {params.settings:q} --seed {params.seed} --device {params.device}"
+        " --out-model {output.model} --out-history {output.history} 2> {log}"
+
+
+rule embed_features:
+    input:
+        model="results/embedding/model.pt",
+        crops="results/crops/{seq}.parquet",
+        split="results/splits/identities.parquet",
+    output:
+        "results/features/{seq}.parquet",
+    params:
+        settings=pipeline.embedding_inference_json(config),
+        device=config["device"],
+    threads: 2
+    resources:
+        mem_mb=3000,
+    log:
+        "results/logs/features/{seq}.log",
+    shell:
+        "python -m msdoas embed --model {input.model} --crops {input.crops}"
+        " --split {input.split} --settings {params.settings:q} --device {params.device}"
+        " --out {output} 2> {log}"
