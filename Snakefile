@@ -12,6 +12,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
 include: "workflow/rules/crops.smk"
 include: "workflow/rules/embedding.smk"
+include: "workflow/rules/tracklets.smk"
 
 
 rule all:
@@ -20,4 +21,5 @@ rule all:
         PREVIEWS,
         "results/embedding/training.csv",
         FEATURES,
+        "results/tracklets/summary.csv",
     default_target: True

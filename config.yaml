@@ -53,3 +53,15 @@ embedding:               # the VGG11-based Siamese embedding (results/embedding/
   val_pairs: 2000           # balanced val pairs scored after each epoch (model selection)
   bf16: auto                # feature extraction in bf16: auto (where native), true, false
   inference_batch: 256
+
+tracklets:               # feature-tracklet sets I-V (results/tracklets/{TR,VAL,TS}{1..5}.parquet)
+  T: 15                  # agent history length (LSTM memory); tracklets have T+1 elements
+  F: 16                  # largest frame step (the author's published setting)
+  S: 3                   # most time steps per tracklet in III and V (not published; our choice)
+  N: 4                   # most intruders per tracklet in IV and V (not published; < T/2)
+  sizes:                 # tracklets per set, half positive, half negative
+    train: 20000         # TR1..TR5
+    val: 4000            # VAL1..VAL5 (model selection of the heads)
+    test: 10000          # TS1..TS5
+  same_frame_intruders: 0.5  # share of intruders taken from the replaced crop's own frame
+  x0_from_intruder: 0.5      # share of IV/V negatives whose x0 is one of their intruders

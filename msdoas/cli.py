@@ -141,6 +141,35 @@ def cmd_embed(args: argparse.Namespace) -> None:
     log.info("%d features written to %s (bf16 %s)", len(meta), args.out, bf16)
 
 
+def cmd_tracklets(args: argparse.Namespace) -> None:
+    import time
+
+    import pandas as pd
+
+    from msdoas.tracklets import TrackletSettings, build_set, load_crop_table, write_tracklets
+    settings = TrackletSettings.from_config(json.loads(args.settings))
+    crops = load_crop_table(args.crops)
+    split = pd.read_parquet(args.split)
+    started = time.perf_counter()
+    table = build_set(args.set, crops, split, settings, args.seed)
+    elapsed = time.perf_counter() - started
+    write_tracklets(args.out, table)
+    log.info("%s: %d tracklets (%d positive) in %.2f s, %.0f tracklets/s", args.set,
+             table.num_rows, int(pd.Series(table.column("label").to_numpy()).sum()), elapsed,
+             table.num_rows / max(elapsed, 1e-9))
+
+
+def cmd_tracklet_summary(args: argparse.Namespace) -> None:
+    import pandas as pd
+
+    from msdoas.atomic import atomic_path
+    from msdoas.tracklets import TrackletSettings, read_tracklets, summarise
+    settings = TrackletSettings.from_config(json.loads(args.settings))
+    rows = [summarise(Path(p).stem, read_tracklets(p), settings) for p in args.sets]
+    with atomic_path(args.out) as tmp:
+        pd.DataFrame(rows).to_csv(tmp, index=False)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m msdoas", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -204,6 +233,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_embed)
+
+    p = sub.add_parser("tracklets", help="one feature-tracklet set, e.g. TR4")
+    p.add_argument("--set", required=True, help="TR1..TR5, VAL1..VAL5 or TS1..TS5")
+    p.add_argument("--crops", type=Path, nargs="+", required=True)
+    p.add_argument("--split", type=Path, required=True)
+    p.add_argument("--settings", required=True, help="the tracklets section as JSON")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_tracklets)
+
+    p = sub.add_parser("tracklet-summary", help="counts and histograms of tracklet sets")
+    p.add_argument("--sets", type=Path, nargs="+", required=True)
+    p.add_argument("--settings", required=True, help="the tracklets section as JSON")
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_tracklet_summary)
 
     p = sub.add_parser("preview", help="render frames with gt boxes to a JPEG sheet")
     p.add_argument("--sequence-dir", type=Path, required=True)

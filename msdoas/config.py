@@ -58,6 +58,15 @@ def _semantic_checks(config: dict[str, Any]) -> list[str]:
     if not m_pos < m_neg:
         problems.append(f"config key 'embedding.margins': [{m_pos}, {m_neg}] needs the positive "
                         "margin below the negative one. Allowed: 0 <= m+ < m- <= 1")
+    tracklets = config["tracklets"]
+    if not 2 * tracklets["N"] < tracklets["T"]:
+        problems.append(f"config key 'tracklets.N': {tracklets['N']} intruders with "
+                        f"T={tracklets['T']} could outvote the agent. Allowed: N < T/2")
+    if tracklets["S"] > tracklets["T"] - 1:
+        problems.append(f"config key 'tracklets.S': {tracklets['S']} steps do not fit in "
+                        f"T={tracklets['T']}. Allowed: 1 <= S <= T-1")
+    if tracklets["F"] < 2:
+        problems.append("config key 'tracklets.F': a frame step needs F >= 2. Allowed: F >= 2")
     return problems
 
 

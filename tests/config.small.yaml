@@ -38,3 +38,11 @@ embedding:
   val_pairs: 64
   bf16: auto
   inference_batch: 256
+tracklets:
+  T: 8
+  F: 8
+  S: 2
+  N: 3
+  sizes: {train: 400, val: 100, test: 200}
+  same_frame_intruders: 0.5
+  x0_from_intruder: 0.5

@@ -40,6 +40,12 @@ def test_default_config_is_valid_and_documented_in_the_schema(config):
     (lambda c: c["synth"].update(detectors=["YOLO"]), "one of 'DPM', 'FRCNN', 'SDP'"),
     (lambda c: c.update(device="gpu"), "'device': 'gpu' is not one of"),
     (lambda c: c["dataset"].pop("root"), "'root' is a required property"),
+    (lambda c: c["tracklets"].update(N=8), "'tracklets.N': 8 intruders with T=15"),
+    (lambda c: c["tracklets"].update(T=0), "'tracklets.T': 0 is less than the minimum of 1"),
+    (lambda c: c["tracklets"].update(F=0), "'tracklets.F': 0 is less than the minimum"),
+    (lambda c: c["tracklets"]["sizes"].update(val=1), "'tracklets.sizes.val'"),
+    (lambda c: c["embedding"].update(margins=[0.7, 0.3]), "needs the positive margin below"),
+    (lambda c: c["crops"].update(min_visibility=1.2), "'crops.min_visibility': 1.2 is greater"),
 ])
 def test_bad_values_name_the_key_and_the_allowed_range(config, edit, message):
     edit(config)

@@ -38,7 +38,8 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
     out = snakemake(tmp_path, "-n", "all")
     counts = job_counts(out.stdout)
     assert counts == {"synth_sequence": 14, "preview": 2, "crops": 14, "identity_split": 1,
-                      "train_embedding": 1, "embed_features": 14, "all": 1}, out.stdout[-2000:]
+                      "train_embedding": 1, "embed_features": 14, "tracklets": 15,
+                      "tracklet_summary": 1, "all": 1}, out.stdout[-2000:]
 
 
 def test_a_real_root_runs_with_no_generation(tmp_path, real_root):
@@ -85,7 +86,9 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
         edited.write_text(yaml.safe_dump(edited_config))
         return job_counts(snakemake(tmp_path, "-n", "all", "--configfile", str(edited)).stdout)
 
-    downstream = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3}
+    tracklets = {"tracklets": 15, "tracklet_summary": 1}
+    downstream = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
+                  **tracklets}
     assert dry_run_with("preview", "frames", 3) == {"preview": 1, "all": 1}
     assert dry_run_with("synth", "noise_sigma", 2.0) == {"synth_sequence": 3, "preview": 1,
                                                           "all": 1, **downstream}
@@ -93,10 +96,16 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
     assert dry_run_with("embedding", "epochs", 2) == {"train_embedding": 1,
                                                      "embed_features": 3, "all": 1}
     assert dry_run_with("embedding", "inference_batch", 64) == {"embed_features": 3, "all": 1}
+    # A new embedding leaves the tracklet sets (they index crops) alone.
+    assert dry_run_with("tracklets", "N", 2) == {**tracklets, "all": 1}
     # One more test sequence adds its own jobs; the split changes, so training reruns.
     assert dry_run_with("synth", "test_sequences", 2) == {
         "synth_sequence": 1, "crops": 1, "identity_split": 1, "train_embedding": 1,
-        "embed_features": 4, "all": 1}
+        "embed_features": 4, "all": 1, **tracklets}
+    summary = pd.read_csv(tmp_path / "results" / "tracklets" / "summary.csv")
+    assert summary["set"].tolist() == [f"{k}{i}" for k in ("TR", "VAL", "TS")
+                                       for i in range(1, 6)]
+    assert (summary["positives"] == summary["negatives"]).all()
     # A seed given on the command line is an integer and reruns everything.
     seeded = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG),
                        "--config", "seed=4")

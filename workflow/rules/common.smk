@@ -1,4 +1,6 @@
 # Shared lookups for the rules: the dataset's sequences, decided from the config alone.
+import json
+
 from msdoas import pipeline
 
 SEQUENCES = pipeline.sequences(config)

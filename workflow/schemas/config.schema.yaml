@@ -5,7 +5,7 @@ description: >
   typo fails before any job starts instead of being silently ignored.
 type: object
 additionalProperties: false
-required: [seed, device, dataset, synth, preview, crops, split, embedding]
+required: [seed, device, dataset, synth, preview, crops, split, embedding, tracklets]
 properties:
   seed:
     description: One seed for every random step; the same config and seed give the same artifacts.
@@ -173,3 +173,24 @@ properties:
       val_pairs: {description: Balanced val pairs scored each epoch., type: integer, minimum: 2}
       bf16: {description: "Feature extraction in bf16: auto (where the CPU/GPU has it natively), true, false.", enum: [auto, true, false]}
       inference_batch: {description: Crops per inference batch., type: integer, minimum: 1, maximum: 65536}
+  tracklets:
+    description: The feature-tracklet sets of formulations I-V.
+    type: object
+    additionalProperties: false
+    required: [T, F, S, N, sizes, same_frame_intruders, x0_from_intruder]
+    properties:
+      T: {description: Agent history length (LSTM memory); tracklets have T+1 elements., type: integer, minimum: 1, maximum: 200}
+      F: {description: Largest frame step between consecutive elements (II, III, V)., type: integer, minimum: 1, maximum: 1000}
+      S: {description: Most time steps per tracklet in III and V., type: integer, minimum: 1, maximum: 200}
+      N: {description: "Most intruders per tracklet in IV and V; N < T/2 keeps the agent the mode.", type: integer, minimum: 1, maximum: 99}
+      sizes:
+        description: Tracklets per set for each split.
+        type: object
+        additionalProperties: false
+        required: [train, val, test]
+        properties:
+          train: {description: Size of TR1..TR5., type: integer, minimum: 2}
+          val: {description: Size of VAL1..VAL5., type: integer, minimum: 2}
+          test: {description: Size of TS1..TS5., type: integer, minimum: 2}
+      same_frame_intruders: {description: Share of intruders taken from the replaced crop's frame., type: number, minimum: 0, maximum: 1}
+      x0_from_intruder: {description: Share of IV/V negatives whose x0 has an intruder's identity., type: number, minimum: 0, maximum: 1}

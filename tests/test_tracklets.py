@@ -1,0 +1,163 @@
+"""Property tests: every tracklet of every formulation satisfies its equation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from msdoas.tracklets import (FORMULATIONS, TrackletError, TrackletSettings, build_index,
+                              build_set, generate, read_tracklets, to_table, write_tracklets)
+
+SETTINGS = TrackletSettings(T=15, F=16, S=3, N=4,
+                            sizes=(("test", 1000), ("train", 3000), ("val", 1000)))
+
+
+def make_world(seed: int = 0, sequences: int = 4, people: int = 9, min_len: int = 20,
+               max_len: int = 70, drop: float = 0.03) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Crops of people seen over runs of frames with a few missing frames, and a split."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for s in range(sequences):
+        seq = f"S{s}"
+        for ident in range(1, people + 1):
+            start = int(rng.integers(1, 40))
+            frames = np.arange(start, start + int(rng.integers(min_len, max_len)))
+            frames = frames[rng.random(len(frames)) >= drop]
+            rows += [(seq, int(f), ident) for f in frames]
+    crops = pd.DataFrame(rows, columns=["seq", "frame", "id"])
+    crops = crops.sort_values(["seq", "frame", "id"]).reset_index(drop=True)
+    crops["crop_index"] = crops.groupby("seq").cumcount().astype(np.int64)
+    identities = crops[["seq", "id"]].drop_duplicates().reset_index(drop=True)
+    identities["split"] = np.array(["train", "train", "val", "test"])[
+        np.arange(len(identities)) % 4]
+    return crops, identities
+
+
+@pytest.fixture(scope="module")
+def world():
+    return make_world()
+
+
+def _matrices(table: pd.DataFrame):
+    seq = np.stack(table["seq"].to_numpy())
+    ident = np.stack(table["id"].to_numpy())
+    frame = np.stack(table["frame"].to_numpy()).astype(np.int64)
+    crop = np.stack(table["crop_index"].to_numpy())
+    key = np.char.add(np.char.add(seq.astype(str), ":"), ident.astype(str))
+    return seq, ident, frame, crop, key
+
+
+def _mode(row: np.ndarray) -> str:
+    values, counts = np.unique(row, return_counts=True)
+    return values[np.argmax(counts)]
+
+
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+@pytest.mark.parametrize("split", ["train", "val", "test"])
+def test_every_tracklet_satisfies_its_formulation(world, formulation, split):
+    crops, identities = world
+    T, F, S, N = SETTINGS.T, SETTINGS.F, SETTINGS.S, SETTINGS.N
+    index = build_index(crops, identities, split)
+    size = SETTINGS.size(split)
+    arrays = generate(index, formulation, size, SETTINGS, np.random.default_rng(formulation))
+    table = to_table(index, arrays).to_pandas()
+    seq, ident, frame, crop, key = _matrices(table)
+    label = table["label"].to_numpy()
+    assert seq.shape == (size, T + 1)
+    # Balanced, shuffled (both labels among the first rows).
+    assert (label == 1).sum() == (label == 0).sum() == size // 2
+    assert 0 < label[:50].sum() < 50
+    # References: (seq, crop_index) is the crop whose frame and id the row carries.
+    lookup = crops.set_index(["seq", "crop_index"])
+    ref = lookup.loc[list(zip(seq.ravel(), crop.ravel()))]
+    assert (ref["frame"].to_numpy() == frame.ravel()).all()
+    assert (ref["id"].to_numpy() == ident.ravel()).all()
+    # No identity from another split.
+    allowed = set(identities.loc[identities["split"] == split, ["seq", "id"]]
+                  .astype(str).agg(":".join, axis=1))
+    assert set(key.ravel()) <= allowed
+    positives = label == 1
+    for r in range(size):
+        agent = _mode(key[r, 1:])
+        # The label is the mode rule.
+        assert label[r] == int(key[r, 0] == agent)
+        agent_slots = np.flatnonzero(key[r] == agent)
+        if not positives[r]:
+            agent_slots = agent_slots[agent_slots > 0]
+        intruders = int((key[r, 1:] != agent).sum())
+        assert table["intruders"].iloc[r] == intruders
+        if formulation in (4, 5):
+            assert 1 <= intruders <= N
+        else:
+            assert intruders == 0
+        # The agent's own elements: one sequence, most recent first, steps within F.
+        assert len(set(seq[r, agent_slots])) == 1
+        f = frame[r, agent_slots]
+        slot_gap = np.diff(agent_slots)
+        frame_gap = -np.diff(f)
+        assert (frame_gap >= slot_gap).all(), "frames must fall, by at least one per slot"
+        if formulation in (1, 4):
+            assert (frame_gap == slot_gap).all(), "consecutive frames"
+        elif formulation == 2:
+            expected = slot_gap.copy()
+            if positives[r] and agent_slots[0] == 0 and agent_slots[1] == 1:
+                assert 1 <= frame_gap[0] <= F
+                expected[0] = frame_gap[0]
+            assert (frame_gap[1:] == expected[1:]).all() if len(expected) > 1 else True
+        else:  # III, V: at most S steps of at most F frames each
+            steps = int(table["steps"].iloc[r])
+            assert 1 <= steps <= S
+            assert (frame_gap <= slot_gap * F).all()
+            adjacent = slot_gap == 1
+            assert ((frame_gap[adjacent] > 1).sum()) <= steps
+            if formulation == 3:
+                assert (frame_gap > 1).sum() == steps
+        if formulation in (1, 2):
+            assert table["steps"].iloc[r] == (0 if formulation == 1 else
+                                              int(positives[r] and frame_gap[0] > 1))
+    # Negatives: x0 is never the agent; cross-sequence x0 happen; in IV/V some x0 share an
+    # identity with one of their intruders.
+    neg = np.flatnonzero(~positives)
+    assert (seq[neg, 0] != seq[neg, 1]).any()
+    if formulation in (4, 5):
+        shares = [key[r, 0] in set(key[r, 1:]) for r in neg]
+        assert 0.2 < np.mean(shares) < 0.8
+
+
+def test_sets_are_deterministic_and_named(world, tmp_path):
+    crops, identities = world
+    a = build_set("TR4", crops, identities, SETTINGS, seed=1)
+    b = build_set("TR4", crops, identities, SETTINGS, seed=1)
+    c = build_set("TR4", crops, identities, SETTINGS, seed=2)
+    assert a.equals(b) and not a.equals(c)
+    assert not build_set("TR5", crops, identities, SETTINGS, seed=1).equals(a)
+    write_tracklets(tmp_path / "TR4.parquet", a)
+    back = read_tracklets(tmp_path / "TR4.parquet")
+    assert list(back.columns) == ["label", "seq", "crop_index", "frame", "id", "intruders",
+                                  "steps", "gap0"]
+    assert len(back["frame"].iloc[0]) == SETTINGS.T + 1
+    with pytest.raises(ValueError, match="set names"):
+        build_set("TX1", crops, identities, SETTINGS, seed=1)
+
+
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_short_sequences_fail_loudly(formulation):
+    crops, identities = make_world(min_len=8, max_len=12, drop=0.0)
+    index = build_index(crops, identities, "train")
+    with pytest.raises(TrackletError, match=r"runs of 1[56] crops.*longest run.*is 1[01]"):
+        generate(index, formulation, 100, SETTINGS, np.random.default_rng(0))
+
+
+def test_a_single_identity_cannot_give_negatives():
+    crops, identities = make_world(sequences=1, people=1, min_len=60, max_len=61, drop=0.0)
+    identities["split"] = "train"
+    index = build_index(crops, identities, "train")
+    with pytest.raises(TrackletError, match="at least two identities"):
+        generate(index, 1, 100, SETTINGS, np.random.default_rng(0))
+
+
+def test_empty_split_is_named(world):
+    crops, identities = world
+    with pytest.raises(TrackletError, match="no 'val' identities"):
+        build_index(crops, identities.assign(split="train"), "val")

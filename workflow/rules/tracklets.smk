@@ -1,0 +1,46 @@
+# Stage 4, tracklets: the feature-tracklet sets of formulations I-V from the train (TR),
+# val (VAL) and test (TS) identities, and their summary. They index crops (rows shared with
+# the features files), so a retrained embedding does not rebuild them.
+
+TRACKLET_SETS = [f"{kind}{i}" for kind in ("TR", "VAL", "TS") for i in range(1, 6)]
+
+
+wildcard_constraints:
+    tset=r"(TR|VAL|TS)[1-5]",
+
+
+rule tracklets:
+    input:
+        crops=CROPS,
+        split="results/splits/identities.parquet",
+    output:
+        "results/tracklets/{tset}.parquet",
+    params:
+        settings=json.dumps(config["tracklets"], sort_keys=True),
+        seed=config["seed"],
+    threads: 1
+    resources:
+        mem_mb=2000,
+    log:
+        "results/logs/tracklets/{tset}.log",
+    shell:
+        "python -m msdoas tracklets --set {wildcards.tset} --crops {input.crops}"
+        " --split {input.split} --settings {params.settings:q} --seed {params.seed}"
+        " --out {output} 2> {log}"
+
+
+rule tracklet_summary:
+    input:
+        expand("results/tracklets/{tset}.parquet", tset=TRACKLET_SETS),
+    output:
+        "results/tracklets/summary.csv",
+    params:
+        settings=json.dumps(config["tracklets"], sort_keys=True),
+    threads: 1
+    resources:
+        mem_mb=2000,
+    log:
+        "results/logs/tracklets/summary.log",
+    shell:
+        "python -m msdoas tracklet-summary --sets {input} --settings {params.settings:q}"
+        " --out {output} 2> {log}"
