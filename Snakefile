@@ -7,12 +7,17 @@ from msdoas.config import validate_config
 configfile: os.path.join(workflow.basedir, "config.yaml")
 validate_config(config)
 
+report: "workflow/report/workflow.rst"
+
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
 include: "workflow/rules/crops.smk"
 include: "workflow/rules/embedding.smk"
 include: "workflow/rules/tracklets.smk"
+include: "workflow/rules/heads.smk"
+include: "workflow/rules/evaluation.smk"
+include: "workflow/rules/tracking.smk"
 
 
 rule all:
@@ -22,4 +27,7 @@ rule all:
         "results/embedding/training.csv",
         FEATURES,
         "results/tracklets/summary.csv",
+        rules.tables.output,
+        ROC_FIGURES,
+        TRACKING_TARGETS,
     default_target: True

@@ -65,3 +65,36 @@ tracklets:               # feature-tracklet sets I-V (results/tracklets/{TR,VAL,
     test: 10000          # TS1..TS5
   same_frame_intruders: 0.5  # share of intruders taken from the replaced crop's own frame
   x0_from_intruder: 0.5      # share of IV/V negatives whose x0 is one of their intruders
+
+head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1..5}.pt)
+  hidden: 128            # LSTM hidden size: the agent feature F(a)
+  contrast: interaction  # interaction: [p, F(a), |p-F(a)|, p*F(a)] -> hidden ReLU -> 2 logits,
+                         # with p = W F(d); concat: the paper's literal (separable) layer
+  contrast_hidden: 64    # hidden units of the interaction contrast layer
+  epochs: 8              # the epoch with the best VALi accuracy is kept
+  batch_size: 128
+  lr: 0.05               # Adagrad
+  weight_decay: 0.0005   # as the paper
+
+evaluation:
+  ablation_train_set: TR5   # the literal concat head is trained on this set
+
+tracker:                 # online tracking-by-detection (results/tracking/<variant>/<SEQ>.txt)
+  head: TR5              # the MS-DoAS head the msdoas variant uses
+  variants: [msdoas, ssdoas, motion]  # msdoas, single-shot appearance, motion only
+  splits: [test]         # dataset folders whose sequences (every detector copy) are tracked
+  real_sequences: []     # more MOTChallenge sequence folders to track and score, e.g.
+                         # [../shared/data/real/TUD-Campus]
+  detector_scores:       # [low, high] detection-score thresholds (DPM scores are margins)
+    DPM: [-1.0, 0.3]
+    FRCNN: [0.1, 0.5]
+    SDP: [0.1, 0.5]
+    default: [0.1, 0.5]  # sequences without a detector suffix
+  appearance_weight: 0.6 # cost = w (1 - DoAS) + (1 - w) (1 - IoU), first stage
+  max_cost: 0.7          # a first-stage match needs cost <= max_cost
+  min_iou: 0.1           # and IoU >= min_iou (plus the Kalman gate)
+  iou_threshold: 0.5     # second stage (low-score detections): IoU only
+  min_hits: 3            # consecutive matches before a track is reported
+  max_age: 30            # frames a lost track is kept
+  gating: true           # forbid pairs outside the Kalman chi-square 95% gate
+  overlay_frames: 150    # frames of the rendered overlay video (results/figures/)

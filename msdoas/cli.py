@@ -170,6 +170,187 @@ def cmd_tracklet_summary(args: argparse.Namespace) -> None:
         pd.DataFrame(rows).to_csv(tmp, index=False)
 
 
+def _tracklet_sequences(paths: list[Path]) -> set[str]:
+    import numpy as np
+    import pyarrow.parquet as pq
+    seqs: set[str] = set()
+    for path in paths:
+        column = pq.read_table(path, columns=["seq"]).column("seq").combine_chunks()
+        seqs |= set(np.unique(column.flatten().to_numpy(zero_copy_only=False)))
+    return seqs
+
+
+def cmd_train_head(args: argparse.Namespace) -> None:
+    from msdoas.atomic import atomic_path
+    from msdoas.head import FeatureBank, HeadSettings, save_head, train_head
+    from msdoas.tracklets import read_tracklets
+    settings = HeadSettings.from_config(json.loads(args.settings))
+    if args.contrast:
+        settings = HeadSettings(**{**settings.__dict__, "contrast": args.contrast})
+    bank = FeatureBank.from_files(args.features, _tracklet_sequences([args.train, args.val]))
+    train = bank.resolve(read_tracklets(args.train))
+    val = bank.resolve(read_tracklets(args.val))
+    head, history = train_head(bank, train, val, settings, args.seed, progress=not args.quiet,
+                               name=Path(args.out_model).stem)
+    save_head(args.out_model, head)
+    with atomic_path(args.out_history) as tmp:
+        history.to_csv(tmp, index=False)
+    best = history.loc[history["val_accuracy"].idxmax()]
+    log.info("best epoch %d: val accuracy %.4f (th %.3f), %.1f s in all", best["epoch"],
+             best["val_accuracy"], best["val_threshold"], history["seconds"].sum())
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from msdoas.atomic import atomic_path
+    from msdoas.embedding import single_shot_doas
+    from msdoas.evaluation import best_of, roc_table
+    from msdoas.head import FeatureBank, load_head, score
+    from msdoas.tracklets import read_tracklets
+    bank = FeatureBank.from_files(args.features, _tracklet_sequences([args.tracklets]))
+    data = bank.resolve(read_tracklets(args.tracklets))
+    if args.model == "ssdoas":  # single-shot baseline: x0 against the latest observation x1
+        x = bank.matrix.numpy()
+        scores = single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]])
+    else:
+        scores = score(load_head(args.model), bank, data)
+    table = roc_table(np.asarray(scores), data.label)
+    with atomic_path(args.out) as tmp:
+        table.to_csv(tmp, index=False)
+    f1, f1_th = best_of(table, "f1")
+    accuracy, acc_th = best_of(table, "accuracy")
+    log.info("%s on %s: AUC %.4f, max F1 %.4f (th %.3f), max accuracy %.4f (th %.3f)",
+             args.model, args.tracklets, table["auc"].iloc[0], f1, f1_th, accuracy, acc_th)
+
+
+def cmd_tables(args: argparse.Namespace) -> None:
+    import pandas as pd
+
+    from msdoas.atomic import atomic_path, write_text_atomic
+    from msdoas.evaluation import matrix_markdown, matrix_table
+    rocs = {}
+    for path in args.rocs:
+        model, test = Path(path).stem.rsplit("_", 1)
+        rocs[(model, test)] = pd.read_csv(path)
+    out = Path(args.out_dir)
+    for metric, title in (("f1", "Maximum F1 score [%] and its threshold"),
+                          ("accuracy", "Maximum accuracy [%] and its threshold")):
+        table = matrix_table(rocs, metric)
+        with atomic_path(out / f"{metric}.csv") as tmp:
+            table.to_csv(tmp, index=False)
+        write_text_atomic(out / f"{metric}.md", matrix_markdown(table, title))
+
+
+def cmd_roc_figures(args: argparse.Namespace) -> None:
+    import pandas as pd
+
+    from msdoas.plots import roc_figure
+    rocs = {tuple(Path(p).stem.rsplit("_", 1)): pd.read_csv(p) for p in args.rocs}
+    models = list(dict.fromkeys(m for m, _ in rocs))
+    tests = sorted(dict.fromkeys(t for _, t in rocs))
+    out = Path(args.out_dir)
+    for model in models:
+        if model.startswith("TR"):
+            roc_figure({t: rocs[(model, t)] for t in tests if (model, t) in rocs},
+                       f"model {model} on the five test sets", out / f"roc_{model}.png")
+    for test in tests:
+        curves = {m: rocs[(m, test)] for m in models if (m, test) in rocs}
+        curves = {("SS-DoAS" if m == "ssdoas" else m): c for m, c in curves.items()}
+        roc_figure(curves, f"test set {test}", out / f"roc_{test}.png")
+
+
+def cmd_track(args: argparse.Namespace) -> None:
+    import time
+
+    import numpy as np
+    import torch
+
+    from msdoas import mot
+    from msdoas.crops import crops_by_frame
+    from msdoas.embedding import embed, load_model, resolve_device, use_bf16
+    from msdoas.head import load_head
+    from msdoas.tracker import Tracker, TrackerSettings, score_thresholds, track_sequence
+    section = json.loads(args.settings)
+    seq = mot.load_sequence(args.sequence_dir)
+    det = seq.read_det()
+    settings = TrackerSettings.from_config({**section, **score_thresholds(section,
+                                                                          seq.detector)})
+    det = det[det["score"] >= settings.low_score].reset_index(drop=True)
+    device = resolve_device(args.device)
+    torch.set_num_threads(max(1, args.threads))
+    started = time.perf_counter()
+    features = None
+    if args.variant != "motion":
+        model = load_model(args.embedding, device)
+        pixels = crops_by_frame(seq, det["frame"].to_numpy(),
+                                det[["x", "y", "w", "h"]].to_numpy(np.float64),
+                                progress=not args.quiet, desc=f"det crops {seq.name}")
+        features = embed(model, pixels, device, bf16=use_bf16(args.bf16, device))
+    embedded = time.perf_counter()
+    head = load_head(args.head) if args.variant == "msdoas" else None
+    tracker = Tracker(settings, args.variant, head, memory=args.memory)
+    results = track_sequence(tracker, det, features, seq.info.seq_length,
+                             progress=not args.quiet, desc=f"{args.variant} {seq.name}")
+    done = time.perf_counter()
+    mot.write_results(args.out, results)
+    frames = seq.info.seq_length
+    log.info("%s %s: %d frames, %d detections, %d result boxes, %d tracks; association "
+             "%.0f frames/s, end to end %.0f frames/s", args.variant, seq.name, frames,
+             len(det), len(results), results["id"].nunique(), frames / max(done - embedded,
+                                                                              1e-9),
+             frames / max(done - started, 1e-9))
+
+
+def cmd_mot_metrics(args: argparse.Namespace) -> None:
+    from msdoas import metrics, mot
+    from msdoas.atomic import atomic_path, write_text_atomic
+    if len(args.results) != len(args.sequence_dirs):
+        raise SystemExit("give one --sequence-dirs entry per results file")
+    pairs = {}
+    for result, folder in zip(args.results, args.sequence_dirs):
+        seq = mot.load_sequence(folder)
+        if not seq.has_gt:
+            log.info("%s: no gt, not scored", seq.name)
+            continue
+        pairs[seq.name] = (seq.read_gt(), mot.read_results(result, seq.info.seq_length))
+    summary = metrics.evaluate(pairs)
+    with atomic_path(args.out_csv) as tmp:
+        summary.to_csv(tmp)
+    write_text_atomic(args.out_md, metrics.to_markdown(summary, args.title))
+    overall = summary.loc["OVERALL"]
+    log.info("%s: MOTA %.3f IDF1 %.3f IDsw %d", args.title, overall["MOTA"], overall["IDF1"],
+             overall["IDsw"])
+
+
+def cmd_mot_comparison(args: argparse.Namespace) -> None:
+    import pandas as pd
+
+    from msdoas import metrics
+    from msdoas.atomic import atomic_path, write_text_atomic
+    rows = []
+    for path in args.tables:
+        table = pd.read_csv(path, index_col=0)
+        row = table.loc["OVERALL"].copy()
+        row.name = Path(path).stem.removeprefix("mot_")
+        rows.append(row)
+    comparison = pd.DataFrame(rows)
+    comparison.index.name = "tracker"
+    with atomic_path(args.out_csv) as tmp:
+        comparison.to_csv(tmp)
+    write_text_atomic(args.out_md, metrics.to_markdown(comparison, "Tracker variants, "
+                                                       "all test sequences and detectors")
+                      .replace("| sequence |", "| tracker |"))
+
+
+def cmd_overlay(args: argparse.Namespace) -> None:
+    from msdoas import mot
+    from msdoas.plots import tracking_video
+    results = mot.read_results(args.results)
+    log.info("overlay written to %s", tracking_video(args.sequence_dir, results, args.out,
+                                                      frames=args.frames))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m msdoas", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -248,6 +429,71 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settings", required=True, help="the tracklets section as JSON")
     p.add_argument("--out", type=Path, required=True)
     p.set_defaults(func=cmd_tracklet_summary)
+
+    p = sub.add_parser("train-head", help="train one MS-DoAS head on a TR set")
+    p.add_argument("--train", type=Path, required=True)
+    p.add_argument("--val", type=Path, required=True)
+    p.add_argument("--features", type=Path, nargs="+", required=True)
+    p.add_argument("--settings", required=True, help="the head section as JSON")
+    p.add_argument("--contrast", choices=["interaction", "concat"], default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out-model", type=Path, required=True)
+    p.add_argument("--out-history", type=Path, required=True)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train_head)
+
+    p = sub.add_parser("evaluate", help="ROC table of a head (or ssdoas) on a test set")
+    p.add_argument("--model", required=True, help="a head .pt file, or 'ssdoas'")
+    p.add_argument("--tracklets", type=Path, required=True)
+    p.add_argument("--features", type=Path, nargs="+", required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("tables", help="max F1 / accuracy tables from ROC files")
+    p.add_argument("--rocs", type=Path, nargs="+", required=True,
+                   help="results/roc/<MODEL>_<TS>.csv files")
+    p.add_argument("--out-dir", type=Path, required=True)
+    p.set_defaults(func=cmd_tables)
+
+    p = sub.add_parser("roc-figures", help="ROC figures per model and per test set")
+    p.add_argument("--rocs", type=Path, nargs="+", required=True)
+    p.add_argument("--out-dir", type=Path, required=True)
+    p.set_defaults(func=cmd_roc_figures)
+
+    p = sub.add_parser("track", help="run the online tracker on one sequence")
+    p.add_argument("--sequence-dir", type=Path, required=True)
+    p.add_argument("--variant", choices=["msdoas", "ssdoas", "motion"], default="msdoas")
+    p.add_argument("--embedding", type=Path, help="results/embedding/model.pt")
+    p.add_argument("--head", type=Path, help="an MS-DoAS head, e.g. results/heads/TR5.pt")
+    p.add_argument("--settings", required=True, help="the tracker section as JSON")
+    p.add_argument("--memory", type=int, default=15, help="T: features kept per track")
+    p.add_argument("--bf16", default="auto", type=lambda v: v if v == "auto" else v == "true")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_track)
+
+    p = sub.add_parser("mot-metrics", help="MOTChallenge metrics of tracker results")
+    p.add_argument("--results", type=Path, nargs="+", required=True)
+    p.add_argument("--sequence-dirs", type=Path, nargs="+", required=True)
+    p.add_argument("--title", default="Tracking")
+    p.add_argument("--out-csv", type=Path, required=True)
+    p.add_argument("--out-md", type=Path, required=True)
+    p.set_defaults(func=cmd_mot_metrics)
+
+    p = sub.add_parser("mot-comparison", help="one table of the variants' global metrics")
+    p.add_argument("--tables", type=Path, nargs="+", required=True)
+    p.add_argument("--out-csv", type=Path, required=True)
+    p.add_argument("--out-md", type=Path, required=True)
+    p.set_defaults(func=cmd_mot_comparison)
+
+    p = sub.add_parser("overlay", help="an MP4 of tracker results drawn on the frames")
+    p.add_argument("--sequence-dir", type=Path, required=True)
+    p.add_argument("--results", type=Path, required=True)
+    p.add_argument("--frames", type=int, default=150)
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_overlay)
 
     p = sub.add_parser("preview", help="render frames with gt boxes to a JPEG sheet")
     p.add_argument("--sequence-dir", type=Path, required=True)

@@ -6,6 +6,7 @@ run before any job starts.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,10 @@ def _semantic_checks(config: dict[str, Any]) -> list[str]:
                         f"T={tracklets['T']}. Allowed: 1 <= S <= T-1")
     if tracklets["F"] < 2:
         problems.append("config key 'tracklets.F': a frame step needs F >= 2. Allowed: F >= 2")
+    for name, (low, high) in config["tracker"]["detector_scores"].items():
+        if low > high:
+            problems.append(f"config key 'tracker.detector_scores.{name}': [{low}, {high}] "
+                            "has low > high. Allowed: [low, high] with low <= high")
     return problems
 
 
@@ -105,3 +110,17 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
     if not isinstance(config, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level")
     return validate_config(config)
+
+
+def settings_from_section(cls: type, section: dict[str, Any], strict: bool = True):
+    """A settings dataclass from a config section (lists become tuples).
+
+    ``strict`` rejects keys the dataclass does not know; the schema has already checked
+    the section, so a miss here is a programming error, reported plainly.
+    """
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(section) - known
+    if strict and unknown:
+        raise KeyError(f"unknown {cls.__name__} settings: {sorted(unknown)}")
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in section.items()
+                  if k in known})

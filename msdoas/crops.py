@@ -84,29 +84,61 @@ def extract_crops(seq: mot.Sequence, classes: SequenceType[int], min_visibility:
         log.info("%s: %d boxes dropped (under 2 pixels inside the image)", seq.name,
                  int((~large).sum()))
     rows, boxes = rows[large], boxes[large]
-    pixels = np.empty((len(rows), CROP_HEIGHT, CROP_WIDTH, 3), np.uint8)
-    frames = rows["frame"].to_numpy()
-    starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]]) if len(frames) else []
-    ends = list(starts[1:]) + [len(frames)]
-    for start, end in tqdm(list(zip(starts, ends)), desc=f"crops {seq.base}", unit="frame",
-                           disable=not progress, mininterval=2.0):
-        path = seq.image_path(int(frames[start]))
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if image is None:
-            raise MotFormatError(path, None, "frame image missing or unreadable",
-                                 "restore the image (every gt frame needs one)")
-        if image.shape[:2] != (seq.info.im_height, seq.info.im_width):
-            raise MotFormatError(path, None, f"image is {image.shape[1]}x{image.shape[0]}, "
-                                 f"seqinfo.ini says {seq.info.im_width}x{seq.info.im_height}",
-                                 "fix imWidth/imHeight in seqinfo.ini")
-        for k in range(start, end):
-            x0, y0, x1, y1 = boxes[k]
-            patch = cv2.resize(image[y0:y1, x0:x1], (CROP_WIDTH, CROP_HEIGHT),
-                               interpolation=cv2.INTER_AREA)
-            pixels[k] = cv2.cvtColor(patch, cv2.COLOR_BGR2RGB)
+    pixels = crops_by_frame(seq, rows["frame"].to_numpy(),
+                            rows[["x", "y", "w", "h"]].to_numpy(np.float64), progress,
+                            desc=f"crops {seq.base}")
     meta = rows[["frame", "id", "x", "y", "w", "h", "visibility"]].reset_index(drop=True)
     meta.insert(0, "seq", seq.base)
     return meta, pixels
+
+
+def cut_boxes(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """64x128 RGB crops of 0-based [x0, y0, x1, y1) boxes of one decoded BGR frame."""
+    out = np.empty((len(boxes), CROP_HEIGHT, CROP_WIDTH, 3), np.uint8)
+    for k, (x0, y0, x1, y1) in enumerate(boxes):
+        patch = cv2.resize(image[y0:y1, x0:x1], (CROP_WIDTH, CROP_HEIGHT),
+                           interpolation=cv2.INTER_AREA)
+        out[k] = cv2.cvtColor(patch, cv2.COLOR_BGR2RGB)
+    return out
+
+
+def read_frame(seq: mot.Sequence, frame: int) -> np.ndarray:
+    """Decode one frame (BGR), checking it exists and has the size seqinfo.ini gives."""
+    path = seq.image_path(frame)
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise MotFormatError(path, None, "frame image missing or unreadable",
+                             "restore the image (every frame with boxes needs one)")
+    if image.shape[:2] != (seq.info.im_height, seq.info.im_width):
+        raise MotFormatError(path, None, f"image is {image.shape[1]}x{image.shape[0]}, "
+                             f"seqinfo.ini says {seq.info.im_width}x{seq.info.im_height}",
+                             "fix imWidth/imHeight in seqinfo.ini")
+    return image
+
+
+def crops_by_frame(seq: mot.Sequence, frames: np.ndarray, boxes: np.ndarray,
+                   progress: bool = False, desc: str = "crops") -> np.ndarray:
+    """Crops of 1-based MOT boxes listed with their frames; each frame is decoded once.
+
+    Boxes are clipped to the image; a box with nothing inside keeps a black crop.
+    """
+    frames = np.asarray(frames)
+    clipped = clip_boxes(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3],
+                         seq.info.im_width, seq.info.im_height)
+    empty = (clipped[:, 2] <= clipped[:, 0]) | (clipped[:, 3] <= clipped[:, 1])
+    pixels = np.zeros((len(frames), CROP_HEIGHT, CROP_WIDTH, 3), np.uint8)
+    order = np.argsort(frames, kind="stable")
+    sorted_frames = frames[order]
+    starts = np.flatnonzero(np.r_[True, sorted_frames[1:] != sorted_frames[:-1]]) \
+        if len(frames) else np.zeros(0, int)
+    ends = np.r_[starts[1:], len(frames)].astype(int)
+    for start, end in tqdm(list(zip(starts, ends)), desc=desc, unit="frame",
+                           disable=not progress, mininterval=2.0):
+        image = read_frame(seq, int(sorted_frames[start]))
+        rows = order[start:end]
+        rows = rows[~empty[rows]]
+        pixels[rows] = cut_boxes(image, clipped[rows])
+    return pixels
 
 
 def write_crops(path: str | Path, meta: pd.DataFrame, pixels: np.ndarray) -> None:

@@ -20,7 +20,7 @@ import copy
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,9 @@ from tqdm import tqdm
 from msdoas.atomic import atomic_path
 from msdoas.errors import MsdoasError
 from msdoas.evaluation import max_accuracy
+from msdoas.modelio import load_module, save_checkpoint
+
+from msdoas.config import settings_from_section
 
 log = logging.getLogger(__name__)
 
@@ -42,10 +45,6 @@ FEATURE_DIM = 1000
 VGG11_PLAN: tuple[int | str, ...] = (64, "M", 128, "M", 256, 256, "M", 512, 512, "M", 512, 512,
                                      "M")
 MODEL_FORMAT = "msdoas-embedding/1"
-
-
-class ModelFileError(MsdoasError):
-    """A model file is unreadable, of another kind, or does not fit the configured net."""
 
 
 @dataclass(frozen=True)
@@ -232,11 +231,7 @@ class TrainSettings:
 
     @classmethod
     def from_config(cls, section: dict[str, Any]) -> "TrainSettings":
-        known = {f.name for f in fields(cls)}
-        unknown = set(section) - known
-        if unknown:
-            raise KeyError(f"unknown embedding settings: {sorted(unknown)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in section.items()})
+        return settings_from_section(cls, section, strict=True)
 
     @property
     def arch(self) -> EmbeddingArch:
@@ -395,37 +390,14 @@ def embed(model: VGG11Embedding, pixels: np.ndarray, device: torch.device, batch
 
 
 def save_model(path: str | Path, model: VGG11Embedding) -> None:
-    payload = {"format": MODEL_FORMAT, "arch": asdict(model.arch),
-               "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}}
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    save_checkpoint(path, MODEL_FORMAT, asdict(model.arch), model)
 
 
 def load_model(path: str | Path, device: torch.device,
                expected: EmbeddingArch | None = None) -> VGG11Embedding:
     """Load with ``weights_only=True`` (a model file is data, never code)."""
-    path = Path(path)
-    try:
-        payload = torch.load(path, map_location=device, weights_only=True)
-    except FileNotFoundError:
-        raise ModelFileError(f"{path}: model file not found; train it first "
-                             "(snakemake results/embedding/model.pt)") from None
-    except Exception as exc:  # torch raises many types for a corrupt or foreign file
-        raise ModelFileError(f"{path}: not a readable model file ({exc.__class__.__name__}: "
-                             f"{str(exc)[:200]}); delete it and retrain") from None
-    if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
-        raise ModelFileError(f"{path}: not an msdoas embedding model (format "
-                             f"{payload.get('format') if isinstance(payload, dict) else '?'!r}, "
-                             f"expected {MODEL_FORMAT!r})")
-    arch = EmbeddingArch(**payload["arch"])
-    if expected is not None and arch != expected:
-        raise ModelFileError(f"{path}: trained as {arch}, but the config asks for {expected}; "
-                             "retrain (snakemake reruns it when the settings change)")
-    model = VGG11Embedding(arch)
-    try:
-        model.load_state_dict(payload["state_dict"], strict=True)
-    except RuntimeError as exc:
-        raise ModelFileError(f"{path}: weights do not fit {arch}: {str(exc)[:300]}") from None
+    model = load_module(path, MODEL_FORMAT, EmbeddingArch, VGG11Embedding, expected,
+                        "snakemake results/embedding/model.pt")
     return model.to(device).to(memory_format=torch.channels_last).eval()
 
 

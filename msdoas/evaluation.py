@@ -52,3 +52,96 @@ def max_accuracy(scores: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
     result = sweep(scores, labels)
     best = int(np.argmax(result.accuracy))
     return float(result.accuracy[best]), float(result.threshold[best])
+
+
+def counts_at(scores: np.ndarray, labels: np.ndarray, thresholds: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(tp, fp, tn, fn) when predicting positive at ``score >= threshold``."""
+    scores = np.asarray(scores, np.float64)
+    labels = np.asarray(labels).astype(bool)
+    ascending = np.sort(scores)
+    positive_scores = np.sort(scores[labels])
+    predicted = len(scores) - np.searchsorted(ascending, thresholds, side="left")
+    tp = len(positive_scores) - np.searchsorted(positive_scores, thresholds, side="left")
+    fp = predicted - tp
+    positives, negatives = int(labels.sum()), int((~labels).sum())
+    return tp, fp, negatives - fp, positives - tp
+
+
+ROC_COLUMNS = ["threshold", "tp", "fp", "tn", "fn", "tpr", "fpr", "ppv", "f1", "accuracy",
+               "grid", "auc"]
+
+
+def roc_table(scores: np.ndarray, labels: np.ndarray, grid_step: float = 0.05):
+    """One row per threshold: the 0.05 grid of the paper plus every exact ROC point.
+
+    ``ppv`` is 1 where nothing is predicted positive (no false alarm was made); ``f1`` is 0
+    there. ``auc`` (the same in every row) integrates the exact ROC points by trapezoids.
+    """
+    import pandas as pd
+
+    exact = sweep(scores, labels)
+    grid = np.round(np.arange(0, 1 + grid_step / 2, grid_step), 10)
+    g_tp, g_fp, g_tn, g_fn = counts_at(scores, labels, grid)
+    table = pd.DataFrame({
+        "threshold": np.r_[grid, exact.threshold],
+        "tp": np.r_[g_tp, exact.tp], "fp": np.r_[g_fp, exact.fp],
+        "tn": np.r_[g_tn, exact.tn], "fn": np.r_[g_fn, exact.fn],
+        "grid": np.r_[np.ones(len(grid), bool), np.zeros(len(exact.threshold), bool)],
+    })
+    tp, fp, tn, fn = (table[c].to_numpy(np.float64) for c in ("tp", "fp", "tn", "fn"))
+    table["tpr"] = tp / np.maximum(tp + fn, 1)
+    table["fpr"] = fp / np.maximum(fp + tn, 1)
+    table["ppv"] = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), 1.0)
+    denominator = 2 * tp + fp + fn
+    table["f1"] = np.where(denominator > 0, 2 * tp / np.maximum(denominator, 1), 0.0)
+    table["accuracy"] = (tp + tn) / np.maximum(tp + fp + tn + fn, 1)
+    fpr = exact.fp / max(int(exact.fp[-1] + exact.tn[-1]), 1)
+    tpr = exact.tp / max(int(exact.tp[-1] + exact.fn[-1]), 1)
+    table["auc"] = float(np.trapezoid(tpr, fpr))
+    table = table.sort_values(["threshold", "grid"], ascending=[False, False], kind="stable")
+    return table[ROC_COLUMNS].reset_index(drop=True)
+
+
+def best_of(table, metric: str) -> tuple[float, float]:
+    """(maximum of ``metric`` over the table's thresholds, the threshold reaching it)."""
+    finite = table[np.isfinite(table["threshold"])]
+    row = finite.loc[finite[metric].idxmax()]
+    return float(row[metric]), float(row["threshold"])
+
+
+def display_name(model: str) -> str:
+    """Row labels of the tables: TRi heads, the single-shot baseline, the literal head."""
+    if model == "ssdoas":
+        return "SS-DoAS (single-shot, Euclidean)"
+    if model.startswith("concat-"):
+        return f"literal concat head ({model[len('concat-'):]})"
+    return model
+
+
+def matrix_table(rocs: dict[tuple[str, str], "object"], metric: str):
+    """Rows = models, columns = test sets: the maximum of ``metric`` and its threshold."""
+    import pandas as pd
+
+    models = list(dict.fromkeys(m for m, _ in rocs))
+    tests = sorted(dict.fromkeys(t for _, t in rocs))
+    rows = []
+    for model in models:
+        row: dict[str, object] = {"model": display_name(model)}
+        for test in tests:
+            if (model, test) in rocs:
+                value, threshold = best_of(rocs[(model, test)], metric)
+                row[test], row[f"{test}_th"] = round(100 * value, 2), round(threshold, 3)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def matrix_markdown(table, title: str) -> str:
+    tests = [c for c in table.columns if c != "model" and not c.endswith("_th")]
+    lines = [f"# {title}", "", "| model | " + " | ".join(tests) + " |",
+             "|---|" + "---|" * len(tests)]
+    for _, row in table.iterrows():
+        cells = [f"{row[t]:.2f} (th={row[f'{t}_th']:.3g})" if t in row and row[t] == row[t]
+                 else "" for t in tests]
+        lines.append(f"| {row['model']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -107,3 +107,18 @@ def embedding_inference_json(config: dict[str, Any]) -> str:
     """What feature extraction depends on besides the model file."""
     keys = _EMBEDDING_ARCH_KEYS + _EMBEDDING_INFERENCE_KEYS
     return json.dumps({k: config["embedding"][k] for k in keys}, sort_keys=True)
+
+
+def tracked_sequences(config: dict[str, Any]) -> list[SequenceRef]:
+    """Every detector copy of the sequences in ``tracker.splits``, plus the real sequences
+    named in ``tracker.real_sequences`` (scored against their own gt)."""
+    refs = [ref for ref in sequences(config) if ref.split in config["tracker"]["splits"]]
+    for folder in config["tracker"]["real_sequences"]:
+        seq = mot.load_sequence(folder)
+        refs.append(SequenceRef(split="real", name=seq.name, base=seq.base,
+                                detector=seq.detector, path=str(seq.path)))
+    names = [ref.name for ref in refs]
+    duplicated = sorted({n for n in names if names.count(n) > 1})
+    if duplicated:
+        raise ValueError(f"tracked sequences share names {duplicated}: rename one folder")
+    return refs

@@ -68,3 +68,81 @@ def render_preview(sequence_dir: str | Path, out_path: str | Path, frames: int =
         raise RuntimeError("JPEG encoding of the preview failed")
     write_bytes_atomic(out_path, encoded.tobytes())
     return Path(out_path)
+
+
+def roc_figure(curves: dict[str, "object"], title: str, out_path: str | Path,
+               zoom: tuple[float, float] = (0.2, 0.8)) -> Path:
+    """Two panels: the ROC curves (a) and a zoom on the top-left corner (b), as in Figs. 3-4.
+
+    ``curves`` maps a label to a ROC table (msdoas.evaluation.roc_table); dashed labels
+    starting with "SS-DoAS" mark the single-shot baseline.
+    """
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+    for label, table in curves.items():
+        exact = table[~table["grid"]].sort_values(["fpr", "tpr"])
+        style = "--" if label.startswith("SS-DoAS") else "-"
+        auc = float(table["auc"].iloc[0])
+        for ax in axes:
+            ax.plot(exact["fpr"], exact["tpr"], style, lw=1.4, label=f"{label} (AUC {auc:.3f})")
+    axes[0].plot([0, 1], [0, 1], ":", color="grey", lw=0.8)
+    axes[0].set(xlim=(0, 1), ylim=(0, 1.01), title=f"(a) {title}")
+    axes[1].set(xlim=(0, zoom[0]), ylim=(zoom[1], 1.005), title="(b) zoomed")
+    for ax in axes:
+        ax.set(xlabel="false positive rate", ylabel="true positive rate")
+        ax.grid(alpha=0.3)
+    axes[1].legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes_atomic(out_path, buffer.getvalue())
+    return Path(out_path)
+
+
+def tracking_video(sequence_dir: str | Path, results, out_path: str | Path,
+                   frames: int = 150, max_width: int = 960) -> Path:
+    """An MP4 of the first ``frames`` frames with each track's box and id in its colour."""
+    import os
+    import tempfile
+
+    seq = mot.load_sequence(sequence_dir)
+    n = min(frames, seq.info.seq_length)
+    scale = min(1.0, max_width / seq.info.im_width)
+    size = (int(seq.info.im_width * scale), int(seq.info.im_height * scale))
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out_path.stem}.tmp-", suffix=".mp4",
+                               dir=out_path.parent)
+    os.close(fd)
+    try:
+        writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"),
+                                 float(seq.info.frame_rate), size)
+        if not writer.isOpened():
+            raise RuntimeError("OpenCV cannot write MP4 (mp4v) here")
+        by_frame = results.groupby("frame").indices
+        for frame in range(1, n + 1):
+            image = cv2.imread(str(seq.image_path(frame)), cv2.IMREAD_COLOR)
+            if image is None:
+                raise mot.MotFormatError(seq.image_path(frame), None,
+                                         "image missing or unreadable", "restore the frame")
+            rows = results.iloc[by_frame.get(frame, [])]
+            boxes = [(int(i), x, y, w, h, str(int(i)), False)
+                     for i, x, y, w, h in zip(rows["id"], rows["x"], rows["y"], rows["w"],
+                                              rows["h"])]
+            image = draw_boxes(image, boxes)
+            cv2.putText(image, f"{seq.name} {frame}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7,
+                        (255, 255, 255), 2, cv2.LINE_AA)
+            writer.write(cv2.resize(image, size, interpolation=cv2.INTER_AREA))
+        writer.release()
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out_path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out_path

@@ -46,3 +46,31 @@ tracklets:
   sizes: {train: 400, val: 100, test: 200}
   same_frame_intruders: 0.5
   x0_from_intruder: 0.5
+head:
+  hidden: 16
+  contrast: interaction
+  contrast_hidden: 16
+  epochs: 1
+  batch_size: 64
+  lr: 0.05
+  weight_decay: 0.0005
+evaluation:
+  ablation_train_set: TR5
+tracker:
+  head: TR5
+  variants: [msdoas, ssdoas, motion]
+  splits: [test]
+  real_sequences: []
+  detector_scores:
+    DPM: [-1.0, 0.3]
+    FRCNN: [0.1, 0.5]
+    SDP: [0.1, 0.5]
+    default: [0.1, 0.5]
+  appearance_weight: 0.6
+  max_cost: 0.7
+  min_iou: 0.1
+  iou_threshold: 0.5
+  min_hits: 3
+  max_age: 30
+  gating: true
+  overlay_frames: 20

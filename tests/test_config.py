@@ -22,7 +22,7 @@ def test_default_config_is_valid_and_documented_in_the_schema(config):
 
     def walk(cfg: dict, node: dict, path: str) -> None:
         for key, value in cfg.items():
-            sub = node["properties"][key]
+            sub = node.get("properties", {}).get(key) or node["additionalProperties"]
             assert "description" in sub or sub.get("type") == "object", f"{path}{key}"
             if isinstance(value, dict):
                 walk(value, sub, f"{path}{key}.")

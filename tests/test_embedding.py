@@ -12,12 +12,13 @@ import torch
 
 from msdoas import mot
 from msdoas.crops import extract_crops
-from msdoas.embedding import (CropSet, EmbeddingArch, ModelFileError, TrainSettings,
+from msdoas.embedding import (CropSet, EmbeddingArch, TrainSettings,
                               VGG11Embedding, embed, fixed_val_pairs, flops_per_crop,
                               layer_shapes, load_model, n2m_loss, pair_scores, read_features,
                               sample_pairs, save_model, single_shot_doas, train_embedding,
                               write_features)
 from msdoas.evaluation import max_accuracy
+from msdoas.modelio import ModelFileError
 
 TABLE_1 = [  # (layer, output rows x cols x filters) from the paper, as (C, H, W) here
     ("Conv-1-1", (64, 128, 64)), ("Pool-1", (64, 64, 32)), ("Conv-2-1", (128, 64, 32)),

@@ -150,5 +150,5 @@ def test_lookalikes_differ_in_exactly_one_small_detail():
 
 
 def test_settings_reject_unknown_keys():
-    with pytest.raises(KeyError, match="unknown synth settings"):
+    with pytest.raises(KeyError, match="unknown SynthSettings settings"):
         SynthSettings.from_config({"frame": [1, 2]})

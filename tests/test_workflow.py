@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import pandas as pd
-import pytest
 import yaml
 
 from conftest import PROJECT, SMALL_CONFIG
@@ -39,17 +38,32 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
     counts = job_counts(out.stdout)
     assert counts == {"synth_sequence": 14, "preview": 2, "crops": 14, "identity_split": 1,
                       "train_embedding": 1, "embed_features": 14, "tracklets": 15,
-                      "tracklet_summary": 1, "all": 1}, out.stdout[-2000:]
+                      "tracklet_summary": 1, "train_head": 5, "train_literal_head": 1,
+                      "evaluate_head": 30, "evaluate_single_shot": 5, "tables": 1,
+                      "roc_figures": 1, "track": 63, "mot_metrics": 3, "mot_comparison": 1,
+                      "tracking_overlay": 1, "all": 1}, out.stdout[-2000:]
+
+
+def test_one_roc_target_builds_only_its_chain(tmp_path):
+    out = snakemake(tmp_path, "-n", "results/roc/TR4_TS5.csv")
+    assert job_counts(out.stdout) == {"synth_sequence": 14, "crops": 14, "identity_split": 1,
+                                      "train_embedding": 1, "embed_features": 14,
+                                      "tracklets": 3, "train_head": 1, "evaluate_head": 1}
+    assert "results/tracklets/TR4.parquet" in out.stdout
+    assert "results/tracklets/TS5.parquet" in out.stdout
+    assert "results/tracklets/TR3.parquet" not in out.stdout
 
 
 def test_a_real_root_runs_with_no_generation(tmp_path, real_root):
     config = tmp_path / "real.yaml"
     config.write_text(yaml.safe_dump({"dataset": {"root": str(real_root), "splits": ["train"]},
-                                      "preview": {"sequences": 3, "frames": 2}}))
+                                      "preview": {"sequences": 3, "frames": 2},
+                                      "tracker": {"splits": [""]}}))
     out = snakemake(tmp_path, "-n", "all", "--configfile", str(config))
     assert "synth_sequence" not in out.stdout
     counts = job_counts(out.stdout)
     assert counts["crops"] == 3 and counts["embed_features"] == 3 and counts["preview"] == 3
+    assert counts["track"] == 9  # the three real sequences, three variants
     previews = [f"results/preview/{n}.jpg" for n in ("MOT17-02-FRCNN-mini", "TUD-Campus")]
     snakemake(tmp_path, *previews, "--configfile", str(config))
     for preview in previews:
@@ -75,6 +89,16 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
     assert len(features["feature"].iloc[0]) == 1000
     assert set(features["split"]) <= {"train", "val"}
     assert (tmp_path / "results" / "embedding" / "model.pt").stat().st_size > 0
+    accuracy = pd.read_csv(tmp_path / "results" / "tables" / "accuracy.csv")
+    assert accuracy["model"].tolist()[:5] == [f"TR{i}" for i in range(1, 6)]
+    assert len(accuracy) == 7 and accuracy[[f"TS{j}" for j in range(1, 6)]].notna().all().all()
+    roc = pd.read_csv(tmp_path / "results" / "roc" / "TR4_TS5.csv")
+    assert list(roc.columns) == ["threshold", "tp", "fp", "tn", "fn", "tpr", "fpr", "ppv",
+                                 "f1", "accuracy", "grid", "auc"]
+    comparison = pd.read_csv(tmp_path / "results" / "tables" / "mot_comparison.csv")
+    assert comparison["tracker"].tolist() == ["msdoas", "ssdoas", "motion"]
+    for name in ("roc_TR1.png", "roc_TS5.png", "tracking_SYN-03-FRCNN.mp4"):
+        assert (tmp_path / "results" / "figures" / name).stat().st_size > 1000
     # Nothing to do on a second run.
     again = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG))
     assert job_counts(again.stdout) == {}, again.stdout[-2000:]
@@ -86,22 +110,38 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
         edited.write_text(yaml.safe_dump(edited_config))
         return job_counts(snakemake(tmp_path, "-n", "all", "--configfile", str(edited)).stdout)
 
+    tracking = {"mot_comparison": 1, "tracking_overlay": 1, "all": 1}
+    heads = {"train_head": 5, "train_literal_head": 1, "evaluate_head": 30, "tables": 1,
+             "roc_figures": 1}
     tracklets = {"tracklets": 15, "tracklet_summary": 1}
-    downstream = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
-                  **tracklets}
+    # Crops feed everything learnt, and the appearance trackers, not the motion tracker.
+    from_crops = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
+                  **tracklets, **heads, "evaluate_single_shot": 5, "track": 6,
+                  "mot_metrics": 2, **tracking}
     assert dry_run_with("preview", "frames", 3) == {"preview": 1, "all": 1}
-    assert dry_run_with("synth", "noise_sigma", 2.0) == {"synth_sequence": 3, "preview": 1,
-                                                          "all": 1, **downstream}
-    assert dry_run_with("crops", "min_visibility", 0.5) == {"all": 1, **downstream}
-    assert dry_run_with("embedding", "epochs", 2) == {"train_embedding": 1,
-                                                     "embed_features": 3, "all": 1}
-    assert dry_run_with("embedding", "inference_batch", 64) == {"embed_features": 3, "all": 1}
-    # A new embedding leaves the tracklet sets (they index crops) alone.
-    assert dry_run_with("tracklets", "N", 2) == {**tracklets, "all": 1}
-    # One more test sequence adds its own jobs; the split changes, so training reruns.
-    assert dry_run_with("synth", "test_sequences", 2) == {
-        "synth_sequence": 1, "crops": 1, "identity_split": 1, "train_embedding": 1,
-        "embed_features": 4, "all": 1, **tracklets}
+    assert dry_run_with("synth", "noise_sigma", 2.0) == {
+        **from_crops, "synth_sequence": 3, "preview": 1, "track": 9, "mot_metrics": 3}
+    assert dry_run_with("crops", "min_visibility", 0.5) == from_crops
+    # A new embedding reruns features, heads, evaluations and the appearance trackers, but
+    # not the tracklet sets (they index crops) nor the motion-only tracker.
+    from_embedding = {"embed_features": 3, **heads, "evaluate_single_shot": 5, "track": 6,
+                      "mot_metrics": 2, **tracking}
+    assert dry_run_with("embedding", "epochs", 2) == {"train_embedding": 1, **from_embedding}
+    # An inference-only setting rebuilds the features (and what learns from them) but not
+    # the model, so the single-shot tracker, which embeds detections itself, stays.
+    assert dry_run_with("embedding", "inference_batch", 64) == {
+        **from_embedding, "track": 3, "mot_metrics": 1}
+    from_heads = {**heads, "track": 3, "mot_metrics": 1, **tracking}
+    assert dry_run_with("tracklets", "N", 2) == {**tracklets, **from_heads,
+                                                 "evaluate_single_shot": 5}
+    assert dry_run_with("head", "epochs", 2) == from_heads
+    # A tracker setting reruns only tracking and its metrics.
+    assert dry_run_with("tracker", "max_age", 10) == {"track": 9, "mot_metrics": 3,
+                                                      **tracking}
+    # A seed given on the command line is an integer and reruns everything.
+    seeded = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG),
+                       "--config", "seed=4")
+    assert job_counts(seeded.stdout)["synth_sequence"] == 3
     summary = pd.read_csv(tmp_path / "results" / "tracklets" / "summary.csv")
     assert summary["set"].tolist() == [f"{k}{i}" for k in ("TR", "VAL", "TS")
                                        for i in range(1, 6)]

@@ -14,7 +14,7 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,8 @@ from msdoas.synth.detectors import PROFILES, detect
 from msdoas.synth.render import (compose, draw_occluder, draw_person, place,
                                  render_background, visible_box)
 from msdoas.synth.world import FACINGS, Camera, Entity, WorldSettings, make_camera, simulate
+
+from msdoas.config import settings_from_section
 
 log = logging.getLogger(__name__)
 
@@ -52,12 +54,7 @@ class SynthSettings:
 
     @classmethod
     def from_config(cls, section: dict[str, Any]) -> "SynthSettings":
-        known = {f.name for f in fields(cls)}
-        unknown = set(section) - known
-        if unknown:
-            raise KeyError(f"unknown synth settings: {sorted(unknown)}")
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in section.items()}
-        return cls(**values)
+        return settings_from_section(cls, section, strict=True)
 
 
 @dataclass(frozen=True)

@@ -55,7 +55,6 @@ def detect(objects: pd.DataFrame, camera: Camera, n_frames: int, profile: Detect
     seen = objects[objects["visibility"] > 0]
     full = seen[["left", "top", "right", "bottom"]].to_numpy(np.float64)
     vis = seen[["vis_left", "vis_top", "vis_right", "vis_bottom"]].to_numpy(np.float64)
-    box_h = full[:, 3] - full[:, 1] + 1
     visible_h = vis[:, 3] - vis[:, 1] + 1
     visibility = seen["visibility"].to_numpy(np.float64)
     p = profile.max_recall * _sigmoid(profile.visibility_slope

@@ -5,7 +5,8 @@ description: >
   typo fails before any job starts instead of being silently ignored.
 type: object
 additionalProperties: false
-required: [seed, device, dataset, synth, preview, crops, split, embedding, tracklets]
+required: [seed, device, dataset, synth, preview, crops, split, embedding, tracklets, head,
+           evaluation, tracker]
 properties:
   seed:
     description: One seed for every random step; the same config and seed give the same artifacts.
@@ -194,3 +195,63 @@ properties:
           test: {description: Size of TS1..TS5., type: integer, minimum: 2}
       same_frame_intruders: {description: Share of intruders taken from the replaced crop's frame., type: number, minimum: 0, maximum: 1}
       x0_from_intruder: {description: Share of IV/V negatives whose x0 has an intruder's identity., type: number, minimum: 0, maximum: 1}
+  head:
+    description: The MS-DoAS head (LSTM + contrast layer) and its training (Algorithm 1).
+    type: object
+    additionalProperties: false
+    required: [hidden, contrast, contrast_hidden, epochs, batch_size, lr, weight_decay]
+    properties:
+      hidden: {description: LSTM hidden size (the agent feature F(a))., type: integer, minimum: 1, maximum: 4096}
+      contrast: {description: "interaction (default) or concat (the literal, separable layer).", enum: [interaction, concat]}
+      contrast_hidden: {description: Hidden units of the interaction contrast layer., type: integer, minimum: 1, maximum: 4096}
+      epochs: {description: Training epochs; the best on VALi is kept., type: integer, minimum: 1, maximum: 1000}
+      batch_size: {description: Tracklets per mini-batch., type: integer, minimum: 1, maximum: 65536}
+      lr: {description: Adagrad learning rate., type: number, exclusiveMinimum: 0, maximum: 10}
+      weight_decay: {description: L2 weight decay (paper 5e-4)., type: number, minimum: 0, maximum: 1}
+  evaluation:
+    type: object
+    additionalProperties: false
+    required: [ablation_train_set]
+    properties:
+      ablation_train_set: {description: Training set of the literal concat head., enum: [TR1, TR2, TR3, TR4, TR5]}
+  tracker:
+    description: The online tracker and its variants.
+    type: object
+    additionalProperties: false
+    required: [head, variants, splits, real_sequences, detector_scores, appearance_weight,
+               max_cost, min_iou, iou_threshold, min_hits, max_age, gating, overlay_frames]
+    properties:
+      head: {description: The MS-DoAS head of the msdoas variant., enum: [TR1, TR2, TR3, TR4, TR5]}
+      variants:
+        description: Tracker variants run under the same loop.
+        type: array
+        minItems: 1
+        uniqueItems: true
+        items: {enum: [msdoas, ssdoas, motion]}
+      splits:
+        description: Dataset folders whose sequences are tracked.
+        type: array
+        minItems: 1
+        items: {type: string}
+      real_sequences:
+        description: Extra MOTChallenge sequence folders to track and score.
+        type: array
+        items: {type: string}
+      detector_scores:
+        description: "[low, high] score thresholds per detector (and default)."
+        type: object
+        additionalProperties:
+          description: "[low, high] thresholds of one detector (DPM, FRCNN, SDP or default)."
+          type: array
+          minItems: 2
+          maxItems: 2
+          items: {type: number}
+        required: [default]
+      appearance_weight: {description: Weight of the appearance term in the first-stage cost., type: number, minimum: 0, maximum: 1}
+      max_cost: {description: Largest first-stage cost of a match., type: number, minimum: 0, maximum: 1}
+      min_iou: {description: Smallest IoU of a first-stage match., type: number, minimum: 0, maximum: 1}
+      iou_threshold: {description: Smallest IoU of a second-stage match., type: number, minimum: 0, maximum: 1}
+      min_hits: {description: Consecutive matches before a track is reported., type: integer, minimum: 1}
+      max_age: {description: Frames a lost track is kept., type: integer, minimum: 0}
+      gating: {description: Kalman chi-square gating of first-stage pairs., type: boolean}
+      overlay_frames: {description: Frames of the overlay video., type: integer, minimum: 1}

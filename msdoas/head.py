@@ -1,0 +1,223 @@
+"""The MS-DoAS head (paper Sec. 3.1, 4): an LSTM over the agent's features and a contrast
+layer on (F(d), F(a)) giving two logits; NZ1 = softmax(Z)[1] is the MS-DoAS.
+
+The LSTM reads x1..xT in the order given, most recent first as the paper says, and its last
+hidden state is F(a). Two contrast layers:
+
+* ``interaction`` (default): one linear projection W is shared by F(d) and the LSTM's
+  inputs (the LSTM reads W x1..W xT), then [p, F(a), |p - F(a)|, p * F(a)] with p = W F(d)
+  goes through a hidden ReLU layer to two logits, so the layer models how detection and
+  agent relate.
+* ``concat``: the paper's literal "concatenate, one FC, softmax". Its logit difference is
+  g(F(d)) + h(F(a)), additively separable, so for one agent it ranks detections the same
+  way whatever the agent is, and on a balanced set it can do little better than chance. Kept
+  as an ablation.
+
+Training follows Algorithm 1: cross-entropy, Adagrad, weight decay, mini-batches; the epoch
+with the best accuracy on the VAL set of the same formulation is kept.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from msdoas.evaluation import max_accuracy
+from msdoas.modelio import load_module, save_checkpoint
+
+from msdoas.config import settings_from_section
+
+log = logging.getLogger(__name__)
+
+HEAD_FORMAT = "msdoas-head/1"
+CONTRASTS = ("interaction", "concat")
+
+
+@dataclass(frozen=True)
+class HeadArch:
+    feature_dim: int = 1000
+    hidden: int = 128
+    contrast: str = "interaction"
+    contrast_hidden: int = 64
+
+
+class MSDoASHead(nn.Module):
+    def __init__(self, arch: HeadArch) -> None:
+        super().__init__()
+        if arch.contrast not in CONTRASTS:
+            raise ValueError(f"contrast must be one of {CONTRASTS}, not {arch.contrast!r}")
+        self.arch = arch
+        if arch.contrast == "interaction":
+            # One projection shared by the detection and the LSTM's inputs, so that F(d) and
+            # F(a) are compared in one space.
+            self.project = nn.Linear(arch.feature_dim, arch.hidden)
+            self.lstm = nn.LSTM(arch.hidden, arch.hidden, batch_first=True)
+            self.fc = nn.Sequential(nn.Linear(4 * arch.hidden, arch.contrast_hidden),
+                                    nn.ReLU(), nn.Linear(arch.contrast_hidden, 2))
+        else:
+            self.project = nn.Identity()
+            self.lstm = nn.LSTM(arch.feature_dim, arch.hidden, batch_first=True)
+            self.fc = nn.Linear(arch.feature_dim + arch.hidden, 2)
+
+    def encode_agents(self, history: torch.Tensor) -> torch.Tensor:
+        """(A, T, D) features x1..xT, most recent first -> (A, H) agent features F(a)."""
+        _, (hidden, _) = self.lstm(self.project(history))
+        return hidden[-1]
+
+    def contrast(self, detections: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
+        """Paired (N, D) F(d) and (N, H) F(a) -> (N, 2) logits (Z0 no match, Z1 match)."""
+        return self._contrast_projected(self.project(detections), agents)
+
+    def _contrast_projected(self, p: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
+        if self.arch.contrast == "concat":
+            return self.fc(torch.cat([p, agents], dim=-1))
+        return self.fc(torch.cat([p, agents, (p - agents).abs(), p * agents], dim=-1))
+
+    def forward(self, detection: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+        return self.contrast(detection, self.encode_agents(history))
+
+    def doas(self, detection: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+        """MS-DoAS = NZ1 = softmax(Z)[:, 1] of each (detection, history) pair."""
+        return torch.softmax(self(detection, history), dim=1)[:, 1]
+
+    def doas_matrix(self, detections: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
+        """(A, Dn) MS-DoAS of every encoded agent against every detection, in one call."""
+        a, n = agents.shape[0], detections.shape[0]
+        p = self.project(detections)  # once per detection, not once per pair
+        logits = self._contrast_projected(p.unsqueeze(0).expand(a, n, -1),
+                                          agents.unsqueeze(1).expand(a, n, -1))
+        return torch.softmax(logits, dim=-1)[..., 1]
+
+
+@dataclass(frozen=True)
+class HeadSettings:
+    """The ``head`` section of config.yaml."""
+
+    hidden: int = 128
+    contrast: str = "interaction"
+    contrast_hidden: int = 64
+    epochs: int = 8
+    batch_size: int = 128
+    lr: float = 0.05
+    weight_decay: float = 0.0005
+
+    @classmethod
+    def from_config(cls, section: dict[str, Any]) -> "HeadSettings":
+        return settings_from_section(cls, section, strict=False)
+
+    def arch(self, feature_dim: int = 1000) -> HeadArch:
+        return HeadArch(feature_dim=feature_dim, hidden=self.hidden, contrast=self.contrast,
+                        contrast_hidden=self.contrast_hidden)
+
+
+@dataclass(frozen=True)
+class TrackletFeatures:
+    """A tracklet set resolved to rows of one feature matrix: (M, T+1) rows and labels."""
+
+    rows: np.ndarray
+    label: np.ndarray
+
+
+class FeatureBank:
+    """The features of many sequences in one matrix, addressed by (seq, crop_index)."""
+
+    def __init__(self, features: dict[str, np.ndarray]) -> None:
+        names = sorted(features)
+        self.offset = dict(zip(names, np.cumsum([0] + [len(features[n]) for n in names[:-1]])))
+        self.matrix = torch.from_numpy(np.concatenate([features[n] for n in names]))
+
+    @classmethod
+    def from_files(cls, paths: list[str | Path], only: set[str] | None = None) -> "FeatureBank":
+        from msdoas.embedding import read_features
+        features = {}
+        for path in paths:
+            seq = Path(path).stem
+            if only is None or seq in only:
+                features[seq] = read_features(path)[1]
+        return cls(features)
+
+    def resolve(self, tracklets: pd.DataFrame) -> TrackletFeatures:
+        seq = np.stack(tracklets["seq"].to_numpy())
+        crop = np.stack(tracklets["crop_index"].to_numpy())
+        missing = set(np.unique(seq)) - set(self.offset)
+        if missing:
+            raise ValueError(f"features missing for sequences {sorted(missing)}")
+        offsets = np.vectorize(self.offset.__getitem__, otypes=[np.int64])(seq)
+        return TrackletFeatures(rows=offsets + crop,
+                                label=tracklets["label"].to_numpy(np.int64))
+
+    def gather(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, T+1) rows -> x0 features (B, D) and history x1..xT (B, T, D)."""
+        x = self.matrix[torch.from_numpy(rows)]
+        return x[:, 0], x[:, 1:]
+
+
+@torch.no_grad()
+def score(head: MSDoASHead, bank: FeatureBank, data: TrackletFeatures,
+          batch: int = 2048) -> np.ndarray:
+    head.eval()
+    out = []
+    for start in range(0, len(data.rows), batch):
+        detection, history = bank.gather(data.rows[start:start + batch])
+        out.append(head.doas(detection, history).numpy())
+    return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+
+def train_head(bank: FeatureBank, train: TrackletFeatures, val: TrackletFeatures,
+               settings: HeadSettings, seed: int, progress: bool = True, name: str = "head"
+               ) -> tuple[MSDoASHead, pd.DataFrame]:
+    """Algorithm 1 with model selection on the VAL set: returns the best head and its curve."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x4EAD]))
+    head = MSDoASHead(settings.arch(bank.matrix.shape[1]))
+    optimiser = torch.optim.Adagrad(head.parameters(), lr=settings.lr,
+                                    weight_decay=settings.weight_decay)
+    loss_fn = nn.CrossEntropyLoss()
+    history, best, best_accuracy = [], None, -1.0
+    for epoch in range(1, settings.epochs + 1):
+        started = time.perf_counter()
+        head.train()
+        order = rng.permutation(len(train.rows))
+        losses = []
+        batches = range(0, len(order), settings.batch_size)
+        for start in tqdm(batches, desc=f"{name} epoch {epoch}/{settings.epochs}",
+                          unit="batch", disable=not progress, mininterval=2.0):
+            take = order[start:start + settings.batch_size]
+            detection, hist = bank.gather(train.rows[take])
+            loss = loss_fn(head(detection, hist), torch.from_numpy(train.label[take]))
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            losses.append(float(loss.detach()))
+        val_scores = score(head, bank, val)
+        accuracy, threshold = max_accuracy(val_scores, val.label)
+        val_loss = float(-np.mean(np.log(np.clip(np.where(val.label == 1, val_scores,
+                                                          1 - val_scores), 1e-7, 1))))
+        history.append({"epoch": epoch, "train_loss": float(np.mean(losses)),
+                        "val_loss": val_loss, "val_accuracy": accuracy,
+                        "val_threshold": threshold, "seconds": time.perf_counter() - started})
+        log.info("%s epoch %d: train loss %.4f, val loss %.4f, val accuracy %.4f (th %.3f)",
+                 name, epoch, history[-1]["train_loss"], val_loss, accuracy, threshold)
+        if accuracy > best_accuracy:
+            best_accuracy, best = accuracy, copy.deepcopy(head.state_dict())
+    head.load_state_dict(best)
+    return head.eval(), pd.DataFrame(history)
+
+
+def save_head(path: str | Path, head: MSDoASHead) -> None:
+    save_checkpoint(path, HEAD_FORMAT, asdict(head.arch), head)
+
+
+def load_head(path: str | Path, expected: HeadArch | None = None) -> MSDoASHead:
+    """Load with ``weights_only=True`` (a model file is data, never code)."""
+    return load_module(path, HEAD_FORMAT, HeadArch, MSDoASHead, expected, f"snakemake {path}")

@@ -1,0 +1,125 @@
+"""MOTChallenge tracking metrics (paper Table 4) with py-motmetrics.
+
+Preprocessing follows the official MOT17 evaluation: per frame, tracker boxes matched
+(Hungarian, IoU >= 0.5) to gt boxes of distractor classes (2 person on vehicle, 7 static
+person, 8 distractor, 12 reflection) are dropped; gt is kept where ``consider != 0`` and
+class = 1 (MOT15 gt reads as class 1); visibility is not used. Boxes then match at
+IoU >= 0.5. Global values accumulate the counts over sequences, as the benchmark does
+(not an average of per-sequence percentages).
+
+The IoU matrix is computed here: motmetrics 1.4.0's ``iou_matrix`` calls ``np.asfarray``,
+which NumPy 2 removed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import motmetrics as mm
+import numpy as np
+import pandas as pd
+from scipy.optimize import linear_sum_assignment
+
+DISTRACTOR_CLASSES = (2, 7, 8, 12)
+IOU_THRESHOLD = 0.5
+
+#: (motmetrics name, column name in our tables)
+METRICS = [("mota", "MOTA"), ("num_false_positives", "FP"), ("num_misses", "FN"),
+           ("num_switches", "IDsw"), ("idf1", "IDF1"), ("mostly_tracked", "MT"),
+           ("mostly_lost", "ML"), ("precision", "P"), ("recall", "R"),
+           ("num_unique_objects", "GT"), ("motp", "MOTP")]
+PERCENT = {"MOTA", "IDF1", "P", "R", "MT", "ML"}
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of (n, 4) and (m, 4) x, y, w, h boxes."""
+    a = np.asarray(a, np.float64).reshape(-1, 4)
+    b = np.asarray(b, np.float64).reshape(-1, 4)
+    ax1, ay1 = a[:, 0] + a[:, 2], a[:, 1] + a[:, 3]
+    bx1, by1 = b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]
+    iw = np.clip(np.minimum(ax1[:, None], bx1[None]) - np.maximum(a[:, None, 0], b[None, :, 0]),
+                 0, None)
+    ih = np.clip(np.minimum(ay1[:, None], by1[None]) - np.maximum(a[:, None, 1], b[None, :, 1]),
+                 0, None)
+    inter = iw * ih
+    union = (a[:, 2] * a[:, 3])[:, None] + (b[:, 2] * b[:, 3])[None] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+
+
+def preprocess(gt: pd.DataFrame, results: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The MOTChallenge preprocessing (see the module docstring)."""
+    keep = np.ones(len(results), bool)
+    distractors = gt[np.isin(gt["class"], DISTRACTOR_CLASSES)]
+    if len(distractors) and len(results):
+        res_by_frame = results.groupby("frame").indices
+        for frame, d in distractors.groupby("frame"):
+            rows = res_by_frame.get(frame)
+            if rows is None:
+                continue
+            # Match against every gt box of the frame, then drop the hypotheses whose match
+            # is a distractor, as the official devkit does.
+            g = gt[gt["frame"] == frame]
+            overlap = iou(g[["x", "y", "w", "h"]].to_numpy(),
+                          results.iloc[rows][["x", "y", "w", "h"]].to_numpy())
+            cost = np.where(overlap >= IOU_THRESHOLD, 1 - overlap, 1e6)
+            gi, hi = linear_sum_assignment(cost)
+            ok = overlap[gi, hi] >= IOU_THRESHOLD
+            is_distractor = np.isin(g["class"].to_numpy()[gi[ok]], DISTRACTOR_CLASSES)
+            keep[rows[hi[ok][is_distractor]]] = False
+    kept_gt = gt[(gt["consider"] != 0) & (gt["class"] == 1)]
+    return kept_gt, results[keep]
+
+
+def accumulate(gt: pd.DataFrame, results: pd.DataFrame) -> mm.MOTAccumulator:
+    """A motmetrics accumulator over every frame of gt or results."""
+    acc = mm.MOTAccumulator(auto_id=False)
+    gt_frames = gt.groupby("frame").indices
+    res_frames = results.groupby("frame").indices
+    for frame in sorted(set(gt_frames) | set(res_frames)):
+        g = gt.iloc[gt_frames.get(frame, [])]
+        r = results.iloc[res_frames.get(frame, [])]
+        overlap = iou(g[["x", "y", "w", "h"]].to_numpy(), r[["x", "y", "w", "h"]].to_numpy())
+        distance = np.where(overlap >= IOU_THRESHOLD, 1 - overlap, np.nan)
+        acc.update(g["id"].to_numpy(), r["id"].to_numpy(), distance, frameid=int(frame))
+    return acc
+
+
+def evaluate(sequences: Mapping[str, tuple[pd.DataFrame, pd.DataFrame]]) -> pd.DataFrame:
+    """Per sequence and global (row "OVERALL") metrics of {name: (gt, results)}."""
+    names, accs = [], []
+    for name, (gt, results) in sequences.items():
+        kept_gt, kept_results = preprocess(gt, results)
+        names.append(name)
+        accs.append(accumulate(kept_gt, kept_results))
+    handler = mm.metrics.create()
+    summary = handler.compute_many(accs, metrics=[m for m, _ in METRICS], names=names,
+                                   generate_overall=len(accs) > 1)
+    summary = summary.rename(columns=dict(METRICS))
+    if len(accs) == 1:
+        overall = summary.iloc[[0]].copy()
+        overall.index = ["OVERALL"]
+        summary = pd.concat([summary, overall])
+    # MT and ML as shares of the gt trajectories, as the paper reports them.
+    summary["MT"] = summary["MT"] / summary["GT"].clip(lower=1)
+    summary["ML"] = summary["ML"] / summary["GT"].clip(lower=1)
+    summary.index.name = "sequence"
+    return summary[[c for _, c in METRICS]]
+
+
+def to_markdown(summary: pd.DataFrame, title: str) -> str:
+    columns = list(summary.columns)
+    lines = [f"# {title}", "", "| sequence | " + " | ".join(columns) + " |",
+             "|---|" + "---|" * len(columns)]
+    for name, row in summary.iterrows():
+        cells = []
+        for c in columns:
+            value = row[c]
+            if c in PERCENT:
+                cells.append(f"{100 * value:.1f}%")
+            elif c == "MOTP":
+                cells.append(f"{value:.3f}")
+            else:
+                cells.append(f"{int(value):,}")
+        label = f"**{name}**" if name == "OVERALL" else str(name)
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

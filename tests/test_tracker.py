@@ -1,0 +1,184 @@
+"""The online tracker (Kalman filter, assignment, track life) and the MOT metrics."""
+
+from __future__ import annotations
+
+import os
+
+import motmetrics
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from msdoas import metrics, mot
+from msdoas.head import HeadArch, MSDoASHead
+from msdoas.tracker import KalmanFilter, Tracker, TrackerSettings, associate, track_sequence
+
+MOTMETRICS_DATA = os.path.join(os.path.dirname(motmetrics.__file__), "data")
+
+
+def test_kalman_follows_constant_velocity():
+    kf = KalmanFilter()
+    box = np.array([100.0, 200.0, 0.4, 80.0])
+    mean, cov = kf.initiate(box)
+    for step in range(1, 15):
+        mean, cov = kf.predict(mean, cov)
+        mean, cov = kf.update(mean, cov, box + np.array([3.0 * step, -1.0 * step, 0, 0]))
+    predicted, _ = kf.predict(mean, cov)
+    np.testing.assert_allclose(predicted[:2], box[:2] + [3.0 * 15, -15.0], atol=0.5)
+    np.testing.assert_allclose(predicted[4:6], [3.0, -1.0], atol=0.1)
+
+
+def test_gating_matrix_matches_the_textbook_mahalanobis_distance():
+    kf = KalmanFilter()
+    rng = np.random.default_rng(0)
+    means, covs = zip(*[kf.predict(*kf.initiate(np.array([x, 50.0, 0.5, h])))
+                        for x, h in [(10, 40), (80, 90), (200, 60)]])
+    means, covs = np.stack(means), np.stack(covs)
+    boxes = np.c_[rng.uniform(0, 220, 5), rng.uniform(30, 70, 5), np.full(5, 0.5),
+                  rng.uniform(40, 90, 5)]
+    matrix = kf.gating_matrix(means, covs, boxes)
+    for a in range(3):
+        projected, s = kf.project(means[a], covs[a])
+        for n in range(5):
+            d = boxes[n] - projected
+            assert matrix[a, n] == pytest.approx(d @ np.linalg.inv(s) @ d, rel=1e-6)
+
+
+def test_associate_respects_forbidden_pairs_and_the_cost_bound():
+    cost = np.array([[0.1, 0.9, np.inf], [0.2, np.inf, 0.8], [np.inf, np.inf, np.inf]])
+    matches, rows, cols = associate(cost, max_cost=0.85)
+    assert matches == [(0, 0), (1, 2)] and rows == [2] and cols == [1]
+    matches, rows, cols = associate(cost, max_cost=0.5)
+    assert matches == [(0, 0)] and rows == [1, 2] and cols == [1, 2]
+    assert associate(np.zeros((0, 3)), 1.0) == ([], [], [0, 1, 2])
+
+
+def _walkers(frames: int = 40) -> pd.DataFrame:
+    """Three people walking straight, one of them missed in frames 20-23."""
+    rows = []
+    for f in range(1, frames + 1):
+        for ident, (x0, vx) in enumerate([(50, 4), (300, -3), (150, 0.5)], start=1):
+            if ident == 2 and 20 <= f <= 23:
+                continue
+            rows.append((f, ident, x0 + vx * f, 100.0 + 20 * ident, 40.0, 100.0, 0.9))
+    return pd.DataFrame(rows, columns=["frame", "id", "x", "y", "w", "h", "score"])
+
+
+def test_motion_tracker_keeps_identities_through_a_short_miss():
+    truth = _walkers()
+    settings = TrackerSettings(min_hits=3, max_age=10)
+    results = track_sequence(Tracker(settings, "motion"), truth, None, 40)
+    # Confirmed after min_hits frames, then every box of every frame is reported.
+    assert results[results["frame"] < 3].empty
+    gt = truth.assign(consider=1, **{"class": 1}, visibility=1.0)
+    summary = metrics.evaluate({"walk": (gt, results)})
+    assert summary.loc["walk", "IDsw"] == 0
+    assert results["id"].nunique() == 3
+    assert summary.loc["walk", "FP"] == 0
+
+
+def test_empty_frames_age_and_end_tracks():
+    settings = TrackerSettings(min_hits=1, max_age=2)
+    tracker = Tracker(settings, "motion")
+    box = np.array([[10.0, 10.0, 20.0, 50.0]])
+    assert [t for t, _, _ in tracker.update(box, np.array([0.9]))] == [1]
+    for _ in range(3):
+        assert tracker.update(np.zeros((0, 4)), np.zeros(0)) == []
+    assert tracker.tracks == []
+    assert [t for t, _, _ in tracker.update(box, np.array([0.9]))] == [2]
+
+
+def test_low_score_detections_only_continue_tracks():
+    settings = TrackerSettings(min_hits=1, high_score=0.5, low_score=0.1)
+    tracker = Tracker(settings, "motion")
+    assert tracker.update(np.array([[10.0, 10, 20, 50]]), np.array([0.3])) == []  # no birth
+    tracker.update(np.array([[10.0, 10, 20, 50]]), np.array([0.9]))
+    out = tracker.update(np.array([[11.0, 10, 20, 50]]), np.array([0.3]))  # continues
+    assert [t for t, _, _ in out] == [1]
+
+
+class CountingHead(MSDoASHead):
+    calls: list[int] = []
+
+    def encode_agents(self, history):
+        CountingHead.calls.append(history.shape[0])
+        return super().encode_agents(history)
+
+
+def test_msdoas_variant_encodes_each_track_once_per_frame():
+    torch.manual_seed(0)
+    head = CountingHead(HeadArch(feature_dim=8, hidden=4)).eval()
+    truth = _walkers(30)
+    features = np.random.default_rng(0).normal(size=(len(truth), 8)).astype(np.float32)
+    features += truth["id"].to_numpy()[:, None] * 2.0  # identity-coloured features
+    CountingHead.calls = []
+    tracker = Tracker(TrackerSettings(min_hits=1), "msdoas", head, memory=5)
+    track_sequence(tracker, truth, features, 30)
+    # One batched LSTM call per frame once tracks have 5 observations, with every mature
+    # track in it (3 people), never one call per (track, detection) pair.
+    assert CountingHead.calls and max(CountingHead.calls) == 3
+    assert len(CountingHead.calls) <= 30
+    with pytest.raises(ValueError, match="needs a trained MS-DoAS head"):
+        Tracker(TrackerSettings(), "msdoas")
+
+
+# ------------------------------------------------------------------ metrics
+
+
+def test_ground_truth_scores_perfectly():
+    gt = mot.read_gt(os.path.join(MOTMETRICS_DATA, "TUD-Campus", "gt.txt"))
+    summary = metrics.evaluate({"TUD-Campus": (gt, gt.assign(score=1.0))})
+    row = summary.loc["OVERALL"]
+    assert row["MOTA"] == 1.0 and row["IDF1"] == 1.0 and row["FP"] == row["FN"] == 0
+    assert row["MT"] == 1.0 and row["ML"] == 0.0
+
+
+def test_motmetrics_tud_campus_published_values():
+    """motmetrics ships a TUD-Campus tracker output with its published scores."""
+    gt = mot.read_gt(os.path.join(MOTMETRICS_DATA, "TUD-Campus", "gt.txt"))
+    results = mot.read_results(os.path.join(MOTMETRICS_DATA, "TUD-Campus", "test.txt"))
+    row = metrics.evaluate({"TUD-Campus": (gt, results)}).loc["TUD-Campus"]
+    assert row["MOTA"] == pytest.approx(0.526462, abs=1e-5)
+    assert row["IDF1"] == pytest.approx(0.557659, abs=1e-5)
+    assert row["P"] == pytest.approx(0.941441, abs=1e-5)
+    assert row["R"] == pytest.approx(0.582173, abs=1e-5)
+    assert (row["FP"], row["FN"], row["IDsw"], row["GT"]) == (13, 150, 7, 8)
+    assert row["MT"] == pytest.approx(1 / 8) and row["ML"] == pytest.approx(1 / 8)
+
+
+def test_global_values_accumulate_counts():
+    gt = mot.read_gt(os.path.join(MOTMETRICS_DATA, "TUD-Campus", "gt.txt"))
+    results = mot.read_results(os.path.join(MOTMETRICS_DATA, "TUD-Campus", "test.txt"))
+    half = results[results["frame"] <= 35]
+    summary = metrics.evaluate({"a": (gt, results), "b": (gt, half)})
+    overall = summary.loc["OVERALL"]
+    assert overall["FN"] == summary.loc["a", "FN"] + summary.loc["b", "FN"]
+    expected = 1 - (summary.loc[["a", "b"], ["FN", "FP", "IDsw"]].sum().sum()
+                    / (2 * len(gt)))
+    assert overall["MOTA"] == pytest.approx(expected)
+
+
+def test_preprocessing_drops_boxes_on_distractors():
+    gt = pd.DataFrame({"frame": [1, 1], "id": [1, 2], "x": [0.0, 100.0], "y": [0.0, 0.0],
+                       "w": [20.0, 20.0], "h": [50.0, 50.0], "consider": [1, 0],
+                       "class": [1, 7], "visibility": [1.0, 1.0]})
+    results = pd.DataFrame({"frame": [1, 1, 1], "id": [5, 6, 7], "x": [0.0, 101.0, 300.0],
+                            "y": [0.0, 0.0, 0.0], "w": [20.0, 20.0, 20.0],
+                            "h": [50.0, 50.0, 50.0], "score": [1.0, 1.0, 1.0]})
+    kept_gt, kept = metrics.preprocess(gt, results)
+    assert kept_gt["id"].tolist() == [1]
+    assert kept["id"].tolist() == [5, 7]  # the box on the static person is not an FP
+    row = metrics.evaluate({"s": (gt, results)}).loc["s"]
+    assert (row["FP"], row["FN"]) == (1, 0)
+
+
+def test_tracking_a_real_sequence(real_root, tmp_path):
+    seq = mot.load_sequence(real_root / "TUD-Campus")
+    det = seq.read_det()
+    tracker = Tracker(TrackerSettings(high_score=0.5, low_score=0.1), "motion")
+    results = track_sequence(tracker, det, None, seq.info.seq_length)
+    mot.write_results(tmp_path / "TUD-Campus.txt", results)
+    back = mot.read_results(tmp_path / "TUD-Campus.txt", seq.info.seq_length)
+    row = metrics.evaluate({"TUD-Campus": (seq.read_gt(), back)}).loc["TUD-Campus"]
+    assert row["MOTA"] > 0.4 and row["IDF1"] > 0.4, row

@@ -1,0 +1,82 @@
+# Stage 6, evaluation: every head TRi on every test set TSj (the 5x5 matrix), the
+# single-shot baseline and the literal head on each TSj; tables and ROC figures.
+
+ABLATION = config["evaluation"]["ablation_train_set"]
+MATRIX_ROCS = expand("results/roc/TR{i}_TS{j}.csv", i=range(1, 6), j=range(1, 6))
+EXTRA_ROCS = expand("results/roc/ssdoas_TS{j}.csv", j=range(1, 6)) + expand(
+    "results/roc/concat-{tr}_TS{j}.csv", tr=ABLATION, j=range(1, 6))
+ROC_FIGURES = expand("results/figures/roc_TR{i}.png", i=range(1, 6)) + expand(
+    "results/figures/roc_TS{j}.png", j=range(1, 6))
+
+
+wildcard_constraints:
+    j=r"[1-5]",
+    head=r"(concat-)?TR[1-5]",
+
+
+rule evaluate_head:
+    input:
+        model="results/heads/{head}.pt",
+        tracklets="results/tracklets/TS{j}.parquet",
+        features=FEATURES,
+    output:
+        "results/roc/{head}_TS{j}.csv",
+    threads: 1
+    resources:
+        mem_mb=2000,
+    log:
+        "results/logs/roc/{head}_TS{j}.log",
+    shell:
+        "python -m msdoas evaluate --model {input.model} --tracklets {input.tracklets}"
+        " --features {input.features} --out {output} 2> {log}"
+
+
+rule evaluate_single_shot:
+    """The single-shot DoAS of x0 against the most recent observation x1 (paper Sec. 6.2)."""
+    input:
+        tracklets="results/tracklets/TS{j}.parquet",
+        features=FEATURES,
+    output:
+        "results/roc/ssdoas_TS{j}.csv",
+    threads: 1
+    resources:
+        mem_mb=2000,
+    log:
+        "results/logs/roc/ssdoas_TS{j}.log",
+    shell:
+        "python -m msdoas evaluate --model ssdoas --tracklets {input.tracklets}"
+        " --features {input.features} --out {output} 2> {log}"
+
+
+rule tables:
+    """Tables 2 and 3 of the paper: maximum F1 and accuracy with their thresholds."""
+    input:
+        MATRIX_ROCS + EXTRA_ROCS,
+    output:
+        f1=report("results/tables/f1.csv", caption="../report/f1.rst", category="Tables"),
+        accuracy=report("results/tables/accuracy.csv", caption="../report/accuracy.rst",
+                        category="Tables"),
+        f1_md="results/tables/f1.md",
+        accuracy_md="results/tables/accuracy.md",
+    threads: 1
+    resources:
+        mem_mb=1000,
+    log:
+        "results/logs/tables/matrix.log",
+    shell:
+        "python -m msdoas tables --rocs {input} --out-dir results/tables 2> {log}"
+
+
+rule roc_figures:
+    """Figures 3 and 4 of the paper: ROC curves per model and per test set, with zooms."""
+    input:
+        MATRIX_ROCS + EXTRA_ROCS,
+    output:
+        [report(p, caption="../report/roc.rst", category="ROC curves") for p in ROC_FIGURES],
+    threads: 1
+    resources:
+        mem_mb=1500,
+    log:
+        "results/logs/figures/roc.log",
+    shell:
+        "python -m msdoas roc-figures --rocs {input} --out-dir results/figures 2> {log}"

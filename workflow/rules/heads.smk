@@ -1,0 +1,53 @@
+# Stage 5, heads: one MS-DoAS head per training set TR1..TR5 (model selection on VALi), and
+# the literal separable "concat" head as an ablation.
+
+HEAD_JSON = json.dumps(config["head"], sort_keys=True)
+
+
+wildcard_constraints:
+    i=r"[1-5]",
+
+
+rule train_head:
+    input:
+        train="results/tracklets/TR{i}.parquet",
+        val="results/tracklets/VAL{i}.parquet",
+        features=FEATURES,
+    output:
+        model="results/heads/TR{i}.pt",
+        history="results/heads/TR{i}.csv",
+    params:
+        settings=HEAD_JSON,
+        seed=lambda w: config["seed"] + int(w.i),
+    threads: 2
+    resources:
+        mem_mb=3000,
+    log:
+        "results/logs/heads/TR{i}.log",
+    shell:
+        "python -m msdoas train-head --train {input.train} --val {input.val}"
+        " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
+        " --out-model {output.model} --out-history {output.history} 2> {log}"
+
+
+rule train_literal_head:
+    """The paper's literal concatenate + FC head (additively separable), for the ablation."""
+    input:
+        train="results/tracklets/TR{i}.parquet",
+        val="results/tracklets/VAL{i}.parquet",
+        features=FEATURES,
+    output:
+        model="results/heads/concat-TR{i}.pt",
+        history="results/heads/concat-TR{i}.csv",
+    params:
+        settings=HEAD_JSON,
+        seed=lambda w: config["seed"] + int(w.i),
+    threads: 2
+    resources:
+        mem_mb=3000,
+    log:
+        "results/logs/heads/concat-TR{i}.log",
+    shell:
+        "python -m msdoas train-head --contrast concat --train {input.train} --val {input.val}"
+        " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
+        " --out-model {output.model} --out-history {output.history} 2> {log}"
