@@ -8,7 +8,11 @@ IoU >= 0.5. Global values accumulate the counts over sequences, as the benchmark
 (not an average of per-sequence percentages).
 
 The IoU matrix is computed here: motmetrics 1.4.0's ``iou_matrix`` calls ``np.asfarray``,
-which NumPy 2 removed.
+which NumPy 2 removed. HOTA, DetA and AssA come from TrackEval's ``HOTA`` metric class (the
+reference implementation), fed with the same preprocessed boxes; TrackEval is installed with
+``pip install --no-deps trackeval==1.3.0`` because its package metadata asks for
+opencv-python, which would clash with opencv-python-headless (its metric classes need only
+NumPy and SciPy). Global HOTA combines the sequences as TrackEval does.
 """
 
 from __future__ import annotations
@@ -28,7 +32,40 @@ METRICS = [("mota", "MOTA"), ("num_false_positives", "FP"), ("num_misses", "FN")
            ("num_switches", "IDsw"), ("idf1", "IDF1"), ("mostly_tracked", "MT"),
            ("mostly_lost", "ML"), ("precision", "P"), ("recall", "R"),
            ("num_unique_objects", "GT"), ("motp", "MOTP")]
-PERCENT = {"MOTA", "IDF1", "P", "R", "MT", "ML"}
+PERCENT = {"MOTA", "IDF1", "P", "R", "MT", "ML", "HOTA", "DetA", "AssA"}
+HOTA_FIELDS = ("HOTA", "DetA", "AssA")
+
+
+def _hota_metric():
+    import contextlib
+    import io
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # TrackEval prints optional-import notes
+            from trackeval.metrics import HOTA
+    except ImportError as exc:
+        raise ImportError("HOTA needs TrackEval: pip install --no-deps trackeval==1.3.0 "
+                          "(see README)") from exc
+    return HOTA(config={"PRINT_CONFIG": False})
+
+
+def hota_data(gt: pd.DataFrame, results: pd.DataFrame) -> dict:
+    """TrackEval's per-sequence input: ids relabelled 0..n-1, IoU per frame."""
+    frames = sorted(set(gt["frame"]) | set(results["frame"]))
+    gt_codes = {v: k for k, v in enumerate(sorted(gt["id"].unique()))}
+    tr_codes = {v: k for k, v in enumerate(sorted(results["id"].unique()))}
+    gt_by, tr_by = gt.groupby("frame").indices, results.groupby("frame").indices
+    data = {"gt_ids": [], "tracker_ids": [], "similarity_scores": [],
+            "num_gt_dets": len(gt), "num_tracker_dets": len(results),
+            "num_gt_ids": len(gt_codes), "num_tracker_ids": len(tr_codes),
+            "num_timesteps": len(frames)}
+    for frame in frames:
+        g = gt.iloc[gt_by.get(frame, [])]
+        r = results.iloc[tr_by.get(frame, [])]
+        data["gt_ids"].append(np.array([gt_codes[i] for i in g["id"]], int))
+        data["tracker_ids"].append(np.array([tr_codes[i] for i in r["id"]], int))
+        data["similarity_scores"].append(iou(g[["x", "y", "w", "h"]].to_numpy(),
+                                             r[["x", "y", "w", "h"]].to_numpy()))
+    return data
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -86,11 +123,13 @@ def accumulate(gt: pd.DataFrame, results: pd.DataFrame) -> mm.MOTAccumulator:
 
 def evaluate(sequences: Mapping[str, tuple[pd.DataFrame, pd.DataFrame]]) -> pd.DataFrame:
     """Per sequence and global (row "OVERALL") metrics of {name: (gt, results)}."""
-    names, accs = [], []
+    names, accs, hota_results = [], [], {}
+    hota = _hota_metric()
     for name, (gt, results) in sequences.items():
         kept_gt, kept_results = preprocess(gt, results)
         names.append(name)
         accs.append(accumulate(kept_gt, kept_results))
+        hota_results[name] = hota.eval_sequence(hota_data(kept_gt, kept_results))
     handler = mm.metrics.create()
     summary = handler.compute_many(accs, metrics=[m for m, _ in METRICS], names=names,
                                    generate_overall=len(accs) > 1)
@@ -102,8 +141,11 @@ def evaluate(sequences: Mapping[str, tuple[pd.DataFrame, pd.DataFrame]]) -> pd.D
     # MT and ML as shares of the gt trajectories, as the paper reports them.
     summary["MT"] = summary["MT"] / summary["GT"].clip(lower=1)
     summary["ML"] = summary["ML"] / summary["GT"].clip(lower=1)
+    combined = dict(hota_results, OVERALL=hota.combine_sequences(hota_results))
+    for field in HOTA_FIELDS:  # averaged over TrackEval's 19 IoU thresholds, as it reports
+        summary[field] = [float(np.mean(combined[name][field])) for name in summary.index]
     summary.index.name = "sequence"
-    return summary[[c for _, c in METRICS]]
+    return summary[[c for _, c in METRICS] + list(HOTA_FIELDS)]
 
 
 def to_markdown(summary: pd.DataFrame, title: str) -> str:

@@ -182,3 +182,21 @@ def test_tracking_a_real_sequence(real_root, tmp_path):
     back = mot.read_results(tmp_path / "TUD-Campus.txt", seq.info.seq_length)
     row = metrics.evaluate({"TUD-Campus": (seq.read_gt(), back)}).loc["TUD-Campus"]
     assert row["MOTA"] > 0.4 and row["IDF1"] > 0.4, row
+
+
+def test_hota_is_perfect_on_gt_and_penalises_identity_swaps():
+    gt = mot.read_gt(os.path.join(MOTMETRICS_DATA, "TUD-Campus", "gt.txt"))
+    perfect = metrics.evaluate({"s": (gt, gt.assign(score=1.0))}).loc["s"]
+    assert perfect["HOTA"] == perfect["DetA"] == perfect["AssA"] == 1.0
+    # Swap two identities from the middle on: detection is untouched, association is not.
+    swapped = gt.assign(score=1.0)
+    late = swapped["frame"] > 35
+    a = swapped.loc[late & (swapped["id"] == 1)].index
+    b = swapped.loc[late & (swapped["id"] == 2)].index
+    swapped.loc[a, "id"], swapped.loc[b, "id"] = 2, 1
+    row = metrics.evaluate({"s": (gt, swapped)}).loc["s"]
+    assert row["DetA"] == 1.0 and row["AssA"] < 0.95 and row["HOTA"] < 1.0
+    assert row["AssA"] <= row["HOTA"] <= row["DetA"]
+    sample = mot.read_results(os.path.join(MOTMETRICS_DATA, "TUD-Campus", "test.txt"))
+    row = metrics.evaluate({"s": (gt, sample)}).loc["s"]
+    assert 0.3 < row["HOTA"] < 0.5 and min(row["DetA"], row["AssA"]) <= row["HOTA"]
