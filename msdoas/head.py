@@ -33,7 +33,7 @@ from torch import nn
 from tqdm import tqdm
 
 from msdoas.evaluation import max_accuracy
-from msdoas.modelio import load_module, save_checkpoint
+from msdoas.modelio import fast_float_mode, load_module, save_checkpoint
 
 from msdoas.config import settings_from_section
 
@@ -165,6 +165,7 @@ class FeatureBank:
 @torch.no_grad()
 def score(head: MSDoASHead, bank: FeatureBank, data: TrackletFeatures,
           batch: int = 2048) -> np.ndarray:
+    fast_float_mode()
     head.eval()
     out = []
     for start in range(0, len(data.rows), batch):
@@ -177,6 +178,7 @@ def train_head(bank: FeatureBank, train: TrackletFeatures, val: TrackletFeatures
                settings: HeadSettings, seed: int, progress: bool = True, name: str = "head"
                ) -> tuple[MSDoASHead, pd.DataFrame]:
     """Algorithm 1 with model selection on the VAL set: returns the best head and its curve."""
+    fast_float_mode()
     torch.manual_seed(seed)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x4EAD]))
     head = MSDoASHead(settings.arch(bank.matrix.shape[1]))

@@ -20,9 +20,24 @@ class ModelFileError(MsdoasError):
     """A model file is unreadable, of another kind, or does not fit the configured net."""
 
 
+def flush_denormals(tensor: torch.Tensor) -> torch.Tensor:
+    """Denormal floats set to zero: weight decay leaves dead units with denormal weights, and
+    CPUs compute with denormals up to 100 times slower (seen: a 500x512 linear, 43 ms -> 0.4)."""
+    if tensor.is_floating_point():
+        tiny = torch.finfo(tensor.dtype).tiny
+        return torch.where(tensor.abs() < tiny, torch.zeros_like(tensor), tensor)
+    return tensor
+
+
+def fast_float_mode() -> None:
+    """Flush denormals to zero in every CPU op of this process (deterministic, and fast)."""
+    torch.set_flush_denormal(True)
+
+
 def save_checkpoint(path: str | Path, kind: str, arch: dict[str, Any], model: nn.Module) -> None:
     payload = {"format": kind, "arch": arch,
-               "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}}
+               "state_dict": {k: flush_denormals(v.detach().cpu())
+                              for k, v in model.state_dict().items()}}
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
 
@@ -68,5 +83,5 @@ def load_module(path: str | Path, kind: str, arch_type: type, build, expected=No
         raise ModelFileError(f"{Path(path)}: built as {arch}, but the config asks for "
                              f"{expected}; retrain it ({rebuild})")
     module = build(arch)
-    fit_weights(path, module, state, str(arch))
+    fit_weights(path, module, {k: flush_denormals(v) for k, v in state.items()}, str(arch))
     return module.eval()

@@ -38,6 +38,7 @@ from scipy.optimize import linear_sum_assignment
 from msdoas.config import settings_from_section
 from msdoas.embedding import single_shot_doas
 from msdoas.metrics import iou
+from msdoas.modelio import fast_float_mode
 
 CHI2_95_4DOF = 9.4877
 VARIANTS = ("msdoas", "ssdoas", "motion")
@@ -196,6 +197,8 @@ class Tracker:
         self.kalman = KalmanFilter()
         self.tracks: list[Track] = []
         self.next_id = 1
+        if head is not None:
+            fast_float_mode()
 
     # ---------------------------------------------------------------- appearance
     def appearance(self, tracks: list[Track], features: np.ndarray) -> np.ndarray:
