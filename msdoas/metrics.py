@@ -89,13 +89,14 @@ def preprocess(gt: pd.DataFrame, results: pd.DataFrame) -> tuple[pd.DataFrame, p
     distractors = gt[np.isin(gt["class"], DISTRACTOR_CLASSES)]
     if len(distractors) and len(results):
         res_by_frame = results.groupby("frame").indices
-        for frame, d in distractors.groupby("frame"):
+        gt_by_frame = gt.groupby("frame").indices
+        for frame in np.unique(distractors["frame"]):
             rows = res_by_frame.get(frame)
             if rows is None:
                 continue
             # Match against every gt box of the frame, then drop the hypotheses whose match
             # is a distractor, as the official devkit does.
-            g = gt[gt["frame"] == frame]
+            g = gt.iloc[gt_by_frame[frame]]
             overlap = iou(g[["x", "y", "w", "h"]].to_numpy(),
                           results.iloc[rows][["x", "y", "w", "h"]].to_numpy())
             cost = np.where(overlap >= IOU_THRESHOLD, 1 - overlap, 1e6)
