@@ -18,16 +18,11 @@ include: "workflow/rules/tracklets.smk"
 include: "workflow/rules/heads.smk"
 include: "workflow/rules/evaluation.smk"
 include: "workflow/rules/tracking.smk"
+include: "workflow/rules/benchmarks.smk"
 
 
 rule all:
     input:
-        rules.dataset.input,
-        PREVIEWS,
-        "results/embedding/training.csv",
-        FEATURES,
-        "results/tracklets/summary.csv",
-        rules.tables.output,
-        ROC_FIGURES,
-        TRACKING_TARGETS,
+        PIPELINE_TARGETS,
+        rules.benchmark_table.output,
     default_target: True

@@ -51,7 +51,7 @@ embedding:               # the VGG11-based Siamese embedding (results/embedding/
   margins: [0.3, 0.7]       # N2M contrastive loss margins (positive, negative)
   augment: true             # random flips and brightness/contrast jitter while training
   val_pairs: 2000           # balanced val pairs scored after each epoch (model selection)
-  bf16: auto                # feature extraction in bf16: auto (where native), true, false
+  bf16: auto                # bf16 autocast (training and features): auto (where native), true, false
   inference_batch: 256
 
 tracklets:               # feature-tracklet sets I-V (results/tracklets/{TR,VAL,TS}{1..5}.parquet)
@@ -75,6 +75,8 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
   batch_size: 128
   lr: 0.05               # Adagrad
   weight_decay: 0.0005   # as the paper
+  bf16: auto             # bf16 autocast in training: auto (where native), true, false
+  per_set: {}            # overrides for single heads, e.g. {TR3: {lr: 0.1, epochs: 12}}
 
 evaluation:
   ablation_train_set: TR5   # the literal concat head is trained on this set
@@ -97,4 +99,5 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   min_hits: 3            # consecutive matches before a track is reported
   max_age: 30            # frames a lost track is kept
   gating: true           # forbid pairs outside the Kalman chi-square 95% gate
+  bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)

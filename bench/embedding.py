@@ -17,8 +17,8 @@ import time
 import torch
 
 from msdoas.config import load_config
-from msdoas.embedding import (EmbeddingArch, TrainSettings, VGG11Embedding, bf16_supported,
-                              flops_per_crop)
+from msdoas.embedding import EmbeddingArch, TrainSettings, VGG11Embedding, flops_per_crop
+from msdoas.modelio import bf16_supported
 
 
 def timed(fn, seconds: float) -> float:

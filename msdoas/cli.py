@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -204,7 +205,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     import numpy as np
 
     from msdoas.atomic import atomic_path
-    from msdoas.embedding import single_shot_doas
+    from msdoas.doas import single_shot_doas
     from msdoas.evaluation import best_of, roc_table
     from msdoas.head import FeatureBank, load_head, score
     from msdoas.tracklets import read_tracklets
@@ -260,35 +261,64 @@ def cmd_roc_figures(args: argparse.Namespace) -> None:
         roc_figure(curves, f"test set {test}", out / f"roc_{test}.png")
 
 
+def cmd_embed_detections(args: argparse.Namespace) -> None:
+    from msdoas import mot
+    from msdoas.detections import crop_all_copies, write_detection_features
+    from msdoas.embedding import TrainSettings, embed, load_model, resolve_device, use_bf16
+    if len(args.out) != len(args.sequence_dirs):
+        raise SystemExit("give one --out file per --sequence-dirs folder")
+    settings = TrainSettings.from_config(json.loads(args.settings))
+    device = resolve_device(args.device)
+    model = load_model(args.model, device, expected=settings.arch)
+    copies = [mot.load_sequence(d) for d in args.sequence_dirs]
+    dets, pixels = crop_all_copies(copies, progress=not args.quiet)
+    bf16 = use_bf16(settings.bf16, device)
+    features = embed(model, pixels, device, settings.inference_batch, bf16=bf16,
+                     progress=not args.quiet)
+    start = 0
+    for det, out in zip(dets, args.out):
+        write_detection_features(out, det, features[start:start + len(det)])
+        start += len(det)
+    log.info("%s: %d detections of %d copies embedded (bf16 %s)", copies[0].base,
+             len(pixels), len(copies), bf16)
+
+
 def cmd_track(args: argparse.Namespace) -> None:
     import time
 
-    import numpy as np
-    import torch
-
     from msdoas import mot
-    from msdoas.crops import crops_by_frame
-    from msdoas.embedding import embed, load_model, resolve_device, use_bf16
-    from msdoas.head import load_head
     from msdoas.tracker import Tracker, TrackerSettings, score_thresholds, track_sequence
     section = json.loads(args.settings)
     seq = mot.load_sequence(args.sequence_dir)
     det = seq.read_det()
     settings = TrackerSettings.from_config({**section, **score_thresholds(section,
                                                                           seq.detector)})
-    det = det[det["score"] >= settings.low_score].reset_index(drop=True)
-    device = resolve_device(args.device)
-    torch.set_num_threads(max(1, args.threads))
+    keep = det["score"].to_numpy() >= settings.low_score
     started = time.perf_counter()
     features = None
     if args.variant != "motion":
-        model = load_model(args.embedding, device)
-        pixels = crops_by_frame(seq, det["frame"].to_numpy(),
-                                det[["x", "y", "w", "h"]].to_numpy(np.float64),
-                                progress=not args.quiet, desc=f"det crops {seq.name}")
-        features = embed(model, pixels, device, bf16=use_bf16(args.bf16, device))
+        if args.detections is not None:  # what the rule passes: embedded once per sequence
+            from msdoas.detections import read_detection_features
+            features = read_detection_features(args.detections, det)[keep]
+        elif args.embedding is not None:  # by hand: embed this sequence's detections here
+            from msdoas.detections import crop_all_copies
+            from msdoas.embedding import embed, load_model, resolve_device, use_bf16
+            device = resolve_device(args.device)
+            _, pixels = crop_all_copies([seq], progress=not args.quiet)
+            features = embed(load_model(args.embedding, device), pixels[keep], device,
+                             bf16=use_bf16(args.bf16, device))
+        else:
+            raise SystemExit(f"the {args.variant} tracker needs --detections (features from "
+                             "embed-detections) or --embedding (a model file)")
+    det = det[keep].reset_index(drop=True)
+    head = None
+    if args.variant == "msdoas":
+        import torch
+
+        from msdoas.head import load_head
+        torch.set_num_threads(max(1, args.threads))
+        head = load_head(args.head)
     embedded = time.perf_counter()
-    head = load_head(args.head) if args.variant == "msdoas" else None
     tracker = Tracker(settings, args.variant, head, memory=args.memory)
     results = track_sequence(tracker, det, features, seq.info.seq_length,
                              progress=not args.quiet, desc=f"{args.variant} {seq.name}")
@@ -296,10 +326,9 @@ def cmd_track(args: argparse.Namespace) -> None:
     mot.write_results(args.out, results)
     frames = seq.info.seq_length
     log.info("%s %s: %d frames, %d detections, %d result boxes, %d tracks; association "
-             "%.0f frames/s, end to end %.0f frames/s", args.variant, seq.name, frames,
-             len(det), len(results), results["id"].nunique(), frames / max(done - embedded,
-                                                                              1e-9),
-             frames / max(done - started, 1e-9))
+             "%.0f frames/s (%.1f s before it)", args.variant, seq.name, frames, len(det),
+             len(results), results["id"].nunique(), frames / max(done - embedded, 1e-9),
+             embedded - started)
 
 
 def cmd_mot_metrics(args: argparse.Namespace) -> None:
@@ -351,6 +380,13 @@ def cmd_overlay(args: argparse.Namespace) -> None:
                                                       frames=args.frames))
 
 
+def cmd_benchmark_table(args: argparse.Namespace) -> None:
+    from msdoas.benchmarks import write_table
+    table = write_table(args.dir, args.out_csv, args.out_md)
+    log.info("%d rules, %d job records gathered into %s", len(table) - 1,
+             int(table["jobs"].iloc[-1]) if len(table) else 0, args.out_csv)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m msdoas", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -374,6 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--job", help="one planned sequence as JSON, as the workflow passes it")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("crops", help="cut 64x128 gt crops of one sequence to Parquet")
@@ -382,6 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classes", type=int, nargs="+", default=[1])
     p.add_argument("--min-visibility", type=float, default=0.0)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
     p.set_defaults(func=cmd_crops)
 
     p = sub.add_parser("split", help="split identities into train / val / test")
@@ -403,6 +443,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-model", type=Path, required=True)
     p.add_argument("--out-history", type=Path, required=True)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
     p.set_defaults(func=cmd_train_embedding)
 
     p = sub.add_parser("embed", help="features of every crop of one sequence")
@@ -413,6 +455,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
     p.set_defaults(func=cmd_embed)
 
     p = sub.add_parser("tracklets", help="one feature-tracklet set, e.g. TR4")
@@ -422,6 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settings", required=True, help="the tracklets section as JSON")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
     p.set_defaults(func=cmd_tracklets)
 
     p = sub.add_parser("tracklet-summary", help="counts and histograms of tracklet sets")
@@ -440,6 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-model", type=Path, required=True)
     p.add_argument("--out-history", type=Path, required=True)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
     p.set_defaults(func=cmd_train_head)
 
     p = sub.add_parser("evaluate", help="ROC table of a head (or ssdoas) on a test set")
@@ -447,6 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tracklets", type=Path, required=True)
     p.add_argument("--features", type=Path, nargs="+", required=True)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("tables", help="max F1 / accuracy tables from ROC files")
@@ -460,10 +510,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", type=Path, required=True)
     p.set_defaults(func=cmd_roc_figures)
 
+    p = sub.add_parser("embed-detections",
+                       help="features of every detection of a sequence's detector copies")
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--sequence-dirs", type=Path, nargs="+", required=True,
+                   help="detector copies of one sequence (they share their frames)")
+    p.add_argument("--settings", required=True, help="embedding inference settings as JSON")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--out", type=Path, nargs="+", required=True, help="one per folder")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
+    p.set_defaults(func=cmd_embed_detections)
+
     p = sub.add_parser("track", help="run the online tracker on one sequence")
     p.add_argument("--sequence-dir", type=Path, required=True)
     p.add_argument("--variant", choices=["msdoas", "ssdoas", "motion"], default="msdoas")
-    p.add_argument("--embedding", type=Path, help="results/embedding/model.pt")
+    p.add_argument("--detections", type=Path,
+                   help="this sequence's detection features (embed-detections)")
+    p.add_argument("--embedding", type=Path,
+                   help="or a model file, to embed the detections here")
     p.add_argument("--head", type=Path, help="an MS-DoAS head, e.g. results/heads/TR5.pt")
     p.add_argument("--settings", required=True, help="the tracker section as JSON")
     p.add_argument("--memory", type=int, default=15, help="T: features kept per track")
@@ -480,6 +546,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--title", default="Tracking")
     p.add_argument("--out-csv", type=Path, required=True)
     p.add_argument("--out-md", type=Path, required=True)
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads (the rule's threads); default: all")
     p.set_defaults(func=cmd_mot_metrics)
 
     p = sub.add_parser("mot-comparison", help="one table of the variants' global metrics")
@@ -495,6 +563,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.set_defaults(func=cmd_overlay)
 
+    p = sub.add_parser("benchmark-table", help="gather Snakemake benchmark records")
+    p.add_argument("--dir", type=Path, default=Path("results/benchmarks"))
+    p.add_argument("--out-csv", type=Path, required=True)
+    p.add_argument("--out-md", type=Path, required=True)
+    p.set_defaults(func=cmd_benchmark_table)
     p = sub.add_parser("preview", help="render frames with gt boxes to a JPEG sheet")
     p.add_argument("--sequence-dir", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
@@ -505,6 +578,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "threads", None):
+        # Before torch or NumPy's BLAS start their pools: a job uses the threads its rule
+        # was given, so parallel jobs do not oversubscribe the cores.
+        for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ[variable] = str(args.threads)
     _setup_logging(args.verbose)
     try:
         args.func(args)

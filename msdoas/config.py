@@ -7,6 +7,7 @@ run before any job starts.
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 from typing import Any
 
@@ -83,8 +84,12 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     for error in sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path)):
         path = list(error.absolute_path)
         if error.validator == "additionalProperties":
-            known = ", ".join(error.schema.get("properties", {}))
-            extra = sorted(set(error.instance) - set(error.schema.get("properties", {})))
+            known = ", ".join([*error.schema.get("properties", {}),
+                               *(f"names matching {p}" for p in
+                                 error.schema.get("patternProperties", {}))])
+            patterns = [re.compile(p) for p in error.schema.get("patternProperties", {})]
+            extra = sorted(k for k in set(error.instance) - set(error.schema.get("properties", {}))
+                           if not any(p.search(k) for p in patterns))
             for key in extra:
                 problems.append(f"config key '{_key_path(path + [key])}' is unknown. "
                                 f"Allowed keys here: {known}")

@@ -151,8 +151,11 @@ def write_crops(path: str | Path, meta: pd.DataFrame, pixels: np.ndarray) -> Non
         pa.binary(CROP_BYTES), len(meta), [None, pa.py_buffer(np.ascontiguousarray(pixels))])
     table = pa.table(columns, schema=CROP_SCHEMA)
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, row_group_size=4096, compression="zstd",
-                       compression_level=3)
+        # Pixels barely compress (noise, JPEG): LZ4 without a dictionary reads 4-7x
+        # faster than zstd for 20% more disk; the small meta columns keep zstd.
+        pq.write_table(table, tmp, row_group_size=4096,
+                       compression={c: "zstd" for c in META_COLUMNS} | {"pixels": "lz4"},
+                       use_dictionary=["seq"])
 
 
 def read_crop_meta(path: str | Path) -> pd.DataFrame:

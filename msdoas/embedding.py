@@ -33,9 +33,10 @@ from torch import nn
 from tqdm import tqdm
 
 from msdoas.atomic import atomic_path
+from msdoas.doas import single_shot_doas  # noqa: F401  (re-exported: part of this API)
 from msdoas.errors import MsdoasError
 from msdoas.evaluation import max_accuracy
-from msdoas.modelio import load_module, save_checkpoint
+from msdoas.modelio import load_module, save_checkpoint, use_bf16
 
 from msdoas.config import settings_from_section
 
@@ -155,16 +156,6 @@ def n2m_loss(a: torch.Tensor, b: torch.Tensor, same: torch.Tensor, margin_pos: f
     return (same * torch.relu(dn - margin_pos) + (1 - same) * torch.relu(margin_neg - dn)).mean()
 
 
-def single_shot_doas(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Single-shot DoAS (paper Sec. 6.2): 1 - tanh(||a - b||^2 / 2), in (0, 1], 1 = identical.
-
-    Broadcasts over leading axes (features on the last axis); it is the complement of the
-    N2M-normalised distance, so the loss margins read as similarities 0.7 and 0.3.
-    """
-    d = np.square(np.asarray(a, np.float32) - np.asarray(b, np.float32)).sum(axis=-1)
-    return 1.0 - np.tanh(d / 2.0)
-
-
 # --------------------------------------------------------------------------- pairs
 
 
@@ -270,10 +261,10 @@ def _augment(batch: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
 
 
 def pair_scores(model: VGG11Embedding, crops: CropSet, pairs: tuple[np.ndarray, np.ndarray],
-                device: torch.device, batch: int = 256) -> np.ndarray:
+                device: torch.device, batch: int = 256, bf16: bool = False) -> np.ndarray:
     """Single-shot DoAS of each (i, j) pair of crops."""
-    first = embed(model, crops.pixels[pairs[0]], device, batch=batch)
-    second = embed(model, crops.pixels[pairs[1]], device, batch=batch)
+    first = embed(model, crops.pixels[pairs[0]], device, batch=batch, bf16=bf16)
+    second = embed(model, crops.pixels[pairs[1]], device, batch=batch, bf16=bf16)
     return single_shot_doas(first, second)
 
 
@@ -309,6 +300,8 @@ def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed:
                                                       settings.max_frame_gap, seed)
     history, best_state, best_accuracy = [], None, -1.0
     m_pos, m_neg = settings.margins
+    bf16 = use_bf16(settings.bf16, device)
+    log.info("training with bf16 autocast: %s", bf16)
     for epoch in range(1, settings.epochs + 1):
         started = time.perf_counter()
         model.train()
@@ -323,8 +316,9 @@ def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed:
             images = _to_tensor(train.pixels[index], device)
             images = _augment(images, generator) if settings.augment else images
             images = images.contiguous(memory_format=torch.channels_last)
-            feats = model(images)
-            a, p, n = feats.chunk(3)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                feats = model(images)  # bf16 convolutions, fp32 weights, FC head and loss
+            a, p, n = feats.float().chunk(3)
             same = torch.cat([torch.ones(len(a)), torch.zeros(len(a))]).to(device)
             loss = n2m_loss(torch.cat([a, a]), torch.cat([p, n]), same, m_pos, m_neg)
             optimiser.zero_grad(set_to_none=True)
@@ -335,7 +329,7 @@ def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed:
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
         model.eval()
         scores = pair_scores(model, val, (val_first, val_second), device,
-                             settings.inference_batch)
+                             settings.inference_batch, bf16=bf16)
         accuracy, threshold = max_accuracy(scores, val_same)
         val_loss = float(np.mean(np.where(val_same, np.maximum(0, (1 - scores) - m_pos),
                                           np.maximum(0, m_neg - (1 - scores)))))
@@ -353,21 +347,6 @@ def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed:
 
 
 # --------------------------------------------------------------------------- inference
-
-
-def bf16_supported(device: torch.device) -> bool:
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    probe = getattr(torch.cpu, "_is_avx512_bf16_supported", None)
-    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
-    return bool((probe and probe()) or (amx and amx()))
-
-
-def use_bf16(setting: str | bool, device: torch.device) -> bool:
-    """``bf16: auto`` uses bf16 where the CPU or GPU computes it natively."""
-    if setting == "auto":
-        return bf16_supported(device)
-    return bool(setting)
 
 
 @torch.no_grad()
@@ -433,18 +412,20 @@ def load_split_crops(crop_paths: list[str | Path], split_table: pd.DataFrame,
                      splits: tuple[str, ...]) -> dict[str, CropSet]:
     """Crops of the wanted splits, from every sequence's crops file."""
     from msdoas.crops import read_crop_meta, read_crop_pixels
-    codes = {(s, int(i)): k for k, (s, i) in enumerate(zip(split_table["seq"], split_table["id"]))}
-    split_of = dict(zip(codes.values(), split_table["split"]))
+    keys = pd.MultiIndex.from_arrays([split_table["seq"].astype(str),
+                                      split_table["id"].astype(np.int64)])
+    split_labels = split_table["split"].to_numpy().astype(str)
     parts: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {s: [] for s in splits}
     for path in crop_paths:
         meta = read_crop_meta(path)
         if meta.empty:
             continue
-        identity = np.array([codes.get((s, int(i)), -1) for s, i in zip(meta["seq"], meta["id"])])
+        identity = keys.get_indexer(pd.MultiIndex.from_arrays(
+            [meta["seq"].astype(str), meta["id"].astype(np.int64)])).astype(np.int64)
         if (identity < 0).any():
             raise MsdoasError(f"{path}: identities missing from the split table; rebuild "
                               "results/splits/identities.parquet")
-        labels = np.array([split_of[c] for c in identity])
+        labels = split_labels[identity]
         wanted = np.isin(labels, splits)
         if not wanted.any():
             continue

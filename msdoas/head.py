@@ -33,7 +33,7 @@ from torch import nn
 from tqdm import tqdm
 
 from msdoas.evaluation import max_accuracy
-from msdoas.modelio import fast_float_mode, load_module, save_checkpoint
+from msdoas.modelio import fast_float_mode, load_module, save_checkpoint, use_bf16
 
 from msdoas.config import settings_from_section
 
@@ -71,7 +71,12 @@ class MSDoASHead(nn.Module):
 
     def encode_agents(self, history: torch.Tensor) -> torch.Tensor:
         """(A, T, D) features x1..xT, most recent first -> (A, H) agent features F(a)."""
-        _, (hidden, _) = self.lstm(self.project(history))
+        return self.encode_projected(self.project(history))
+
+    def encode_projected(self, projected_history: torch.Tensor) -> torch.Tensor:
+        """As :meth:`encode_agents` from already projected features (a tracker projects each
+        detection once and keeps the projections, instead of T raw features per track)."""
+        _, (hidden, _) = self.lstm(projected_history)
         return hidden[-1]
 
     def contrast(self, detections: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
@@ -90,13 +95,38 @@ class MSDoASHead(nn.Module):
         """MS-DoAS = NZ1 = softmax(Z)[:, 1] of each (detection, history) pair."""
         return torch.softmax(self(detection, history), dim=1)[:, 1]
 
+    def doas_projected(self, p: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
+        """MS-DoAS of paired (P, H) projected detections and (P, H) agents."""
+        return torch.softmax(self._contrast_projected(p, agents), dim=-1)[..., 1]
+
     def doas_matrix(self, detections: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
         """(A, Dn) MS-DoAS of every encoded agent against every detection, in one call."""
-        a, n = agents.shape[0], detections.shape[0]
-        p = self.project(detections)  # once per detection, not once per pair
-        logits = self._contrast_projected(p.unsqueeze(0).expand(a, n, -1),
-                                          agents.unsqueeze(1).expand(a, n, -1))
-        return torch.softmax(logits, dim=-1)[..., 1]
+        return self.doas_matrix_projected(self.project(detections), agents)
+
+    def doas_matrix_projected(self, p: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
+        """:meth:`doas_matrix` from (N, H) projected detections.
+
+        The first FC layer is split by its input blocks: the F(d) and F(a) blocks are applied
+        once per detection and once per agent, only |p - a| and p * a once per pair; the
+        two-way softmax is the sigmoid of the logit difference. Same values as the
+        concatenation, a third of the work.
+        """
+        a, n = agents.shape[0], p.shape[0]
+        if self.arch.contrast == "concat":  # additively separable: Z = W [p, a] + b
+            weight, bias = self.fc.weight, self.fc.bias
+            w = weight[1] - weight[0]
+            d = self.arch.feature_dim
+            z = (p @ w[:d])[None, :] + (agents @ w[d:])[:, None] + (bias[1] - bias[0])
+            return torch.sigmoid(z)
+        first, last = self.fc[0], self.fc[2]
+        h = self.arch.hidden
+        wp, wa, wd, wm = first.weight.split(h, dim=1)
+        pair_p = p.unsqueeze(0).expand(a, n, h)
+        pair_a = agents.unsqueeze(1).expand(a, n, h)
+        hidden = torch.relu((p @ wp.T).unsqueeze(0) + (agents @ wa.T + first.bias).unsqueeze(1)
+                            + (pair_p - pair_a).abs() @ wd.T + (pair_p * pair_a) @ wm.T)
+        w = last.weight[1] - last.weight[0]
+        return torch.sigmoid(hidden @ w + (last.bias[1] - last.bias[0]))
 
 
 @dataclass(frozen=True)
@@ -110,6 +140,7 @@ class HeadSettings:
     batch_size: int = 128
     lr: float = 0.05
     weight_decay: float = 0.0005
+    bf16: str | bool = "auto"
 
     @classmethod
     def from_config(cls, section: dict[str, Any]) -> "HeadSettings":
@@ -175,11 +206,16 @@ def score(head: MSDoASHead, bank: FeatureBank, data: TrackletFeatures,
 
 
 def train_head(bank: FeatureBank, train: TrackletFeatures, val: TrackletFeatures,
-               settings: HeadSettings, seed: int, progress: bool = True, name: str = "head"
-               ) -> tuple[MSDoASHead, pd.DataFrame]:
-    """Algorithm 1 with model selection on the VAL set: returns the best head and its curve."""
+               settings: HeadSettings, seed: int, progress: bool = True, name: str = "head",
+               bf16: bool = False) -> tuple[MSDoASHead, pd.DataFrame]:
+    """Algorithm 1 with model selection on the VAL set: returns the best head and its curve.
+
+    ``bf16``: the forward pass under bf16 autocast (weights, optimiser and loss stay fp32).
+    """
     fast_float_mode()
     torch.manual_seed(seed)
+    bf16 = bf16 or use_bf16(settings.bf16, torch.device("cpu"))
+    log.info("%s: training with bf16 autocast: %s", name, bf16)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x4EAD]))
     head = MSDoASHead(settings.arch(bank.matrix.shape[1]))
     optimiser = torch.optim.Adagrad(head.parameters(), lr=settings.lr,
@@ -196,7 +232,9 @@ def train_head(bank: FeatureBank, train: TrackletFeatures, val: TrackletFeatures
                           unit="batch", disable=not progress, mininterval=2.0):
             take = order[start:start + settings.batch_size]
             detection, hist = bank.gather(train.rows[take])
-            loss = loss_fn(head(detection, hist), torch.from_numpy(train.label[take]))
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                logits = head(detection, hist)
+            loss = loss_fn(logits.float(), torch.from_numpy(train.label[take]))
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()

@@ -48,26 +48,6 @@ def _hota_metric():
     return HOTA(config={"PRINT_CONFIG": False})
 
 
-def hota_data(gt: pd.DataFrame, results: pd.DataFrame) -> dict:
-    """TrackEval's per-sequence input: ids relabelled 0..n-1, IoU per frame."""
-    frames = sorted(set(gt["frame"]) | set(results["frame"]))
-    gt_codes = {v: k for k, v in enumerate(sorted(gt["id"].unique()))}
-    tr_codes = {v: k for k, v in enumerate(sorted(results["id"].unique()))}
-    gt_by, tr_by = gt.groupby("frame").indices, results.groupby("frame").indices
-    data = {"gt_ids": [], "tracker_ids": [], "similarity_scores": [],
-            "num_gt_dets": len(gt), "num_tracker_dets": len(results),
-            "num_gt_ids": len(gt_codes), "num_tracker_ids": len(tr_codes),
-            "num_timesteps": len(frames)}
-    for frame in frames:
-        g = gt.iloc[gt_by.get(frame, [])]
-        r = results.iloc[tr_by.get(frame, [])]
-        data["gt_ids"].append(np.array([gt_codes[i] for i in g["id"]], int))
-        data["tracker_ids"].append(np.array([tr_codes[i] for i in r["id"]], int))
-        data["similarity_scores"].append(iou(g[["x", "y", "w", "h"]].to_numpy(),
-                                             r[["x", "y", "w", "h"]].to_numpy()))
-    return data
-
-
 def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Pairwise IoU of (n, 4) and (m, 4) x, y, w, h boxes."""
     a = np.asarray(a, np.float64).reshape(-1, 4)
@@ -83,26 +63,55 @@ def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
 
 
+def _by_frame(table: pd.DataFrame) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Row positions per frame, ids and boxes as arrays: per-frame work without pandas."""
+    return (table.groupby("frame").indices, table["id"].to_numpy(),
+            table[["x", "y", "w", "h"]].to_numpy(np.float64))
+
+
+_NO_ROWS = np.zeros(0, np.int64)
+
+
+def hota_data(gt: pd.DataFrame, results: pd.DataFrame) -> dict:
+    """TrackEval's per-sequence input: ids relabelled 0..n-1, IoU per frame."""
+    gt_by, gt_ids, gt_boxes = _by_frame(gt)
+    tr_by, tr_ids, tr_boxes = _by_frame(results)
+    frames = sorted(set(gt_by) | set(tr_by))
+    gt_codes = np.unique(gt_ids, return_inverse=True)[1] if len(gt_ids) else gt_ids
+    tr_codes = np.unique(tr_ids, return_inverse=True)[1] if len(tr_ids) else tr_ids
+    data = {"gt_ids": [], "tracker_ids": [], "similarity_scores": [],
+            "num_gt_dets": len(gt), "num_tracker_dets": len(results),
+            "num_gt_ids": len(np.unique(gt_ids)), "num_tracker_ids": len(np.unique(tr_ids)),
+            "num_timesteps": len(frames)}
+    for frame in frames:
+        g, r = gt_by.get(frame, _NO_ROWS), tr_by.get(frame, _NO_ROWS)
+        data["gt_ids"].append(gt_codes[g].astype(int))
+        data["tracker_ids"].append(tr_codes[r].astype(int))
+        data["similarity_scores"].append(iou(gt_boxes[g], tr_boxes[r]))
+    return data
+
+
 def preprocess(gt: pd.DataFrame, results: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The MOTChallenge preprocessing (see the module docstring)."""
     keep = np.ones(len(results), bool)
-    distractors = gt[np.isin(gt["class"], DISTRACTOR_CLASSES)]
-    if len(distractors) and len(results):
-        res_by_frame = results.groupby("frame").indices
-        gt_by_frame = gt.groupby("frame").indices
-        for frame in np.unique(distractors["frame"]):
+    gt_class = gt["class"].to_numpy()
+    distractor_frames = np.unique(gt["frame"].to_numpy()[np.isin(gt_class,
+                                                                 DISTRACTOR_CLASSES)])
+    if len(distractor_frames) and len(results):
+        res_by_frame, _, res_boxes = _by_frame(results)
+        gt_by_frame, _, gt_boxes = _by_frame(gt)
+        for frame in distractor_frames:
             rows = res_by_frame.get(frame)
             if rows is None:
                 continue
             # Match against every gt box of the frame, then drop the hypotheses whose match
             # is a distractor, as the official devkit does.
-            g = gt.iloc[gt_by_frame[frame]]
-            overlap = iou(g[["x", "y", "w", "h"]].to_numpy(),
-                          results.iloc[rows][["x", "y", "w", "h"]].to_numpy())
+            g = gt_by_frame[frame]
+            overlap = iou(gt_boxes[g], res_boxes[rows])
             cost = np.where(overlap >= IOU_THRESHOLD, 1 - overlap, 1e6)
             gi, hi = linear_sum_assignment(cost)
             ok = overlap[gi, hi] >= IOU_THRESHOLD
-            is_distractor = np.isin(g["class"].to_numpy()[gi[ok]], DISTRACTOR_CLASSES)
+            is_distractor = np.isin(gt_class[g][gi[ok]], DISTRACTOR_CLASSES)
             keep[rows[hi[ok][is_distractor]]] = False
     kept_gt = gt[(gt["consider"] != 0) & (gt["class"] == 1)]
     return kept_gt, results[keep]
@@ -111,14 +120,13 @@ def preprocess(gt: pd.DataFrame, results: pd.DataFrame) -> tuple[pd.DataFrame, p
 def accumulate(gt: pd.DataFrame, results: pd.DataFrame) -> mm.MOTAccumulator:
     """A motmetrics accumulator over every frame of gt or results."""
     acc = mm.MOTAccumulator(auto_id=False)
-    gt_frames = gt.groupby("frame").indices
-    res_frames = results.groupby("frame").indices
+    gt_frames, gt_ids, gt_boxes = _by_frame(gt)
+    res_frames, res_ids, res_boxes = _by_frame(results)
     for frame in sorted(set(gt_frames) | set(res_frames)):
-        g = gt.iloc[gt_frames.get(frame, [])]
-        r = results.iloc[res_frames.get(frame, [])]
-        overlap = iou(g[["x", "y", "w", "h"]].to_numpy(), r[["x", "y", "w", "h"]].to_numpy())
+        g, r = gt_frames.get(frame, _NO_ROWS), res_frames.get(frame, _NO_ROWS)
+        overlap = iou(gt_boxes[g], res_boxes[r])
         distance = np.where(overlap >= IOU_THRESHOLD, 1 - overlap, np.nan)
-        acc.update(g["id"].to_numpy(), r["id"].to_numpy(), distance, frameid=int(frame))
+        acc.update(gt_ids[g], res_ids[r], distance, frameid=int(frame))
     return acc
 
 

@@ -85,3 +85,18 @@ def load_module(path: str | Path, kind: str, arch_type: type, build, expected=No
     module = build(arch)
     fit_weights(path, module, {k: flush_denormals(v) for k, v in state.items()}, str(arch))
     return module.eval()
+
+
+def bf16_supported(device: torch.device) -> bool:
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    probe = getattr(torch.cpu, "_is_avx512_bf16_supported", None)
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    return bool((probe and probe()) or (amx and amx()))
+
+
+def use_bf16(setting: str | bool, device: torch.device) -> bool:
+    """``bf16: auto`` uses bf16 where the CPU or GPU computes it natively."""
+    if setting == "auto":
+        return bf16_supported(device)
+    return bool(setting)

@@ -27,18 +27,15 @@ against the most recent feature, for every track) and ``motion`` (no appearance:
 
 from __future__ import annotations
 
-from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 from scipy.optimize import linear_sum_assignment
 
 from msdoas.config import settings_from_section
-from msdoas.embedding import single_shot_doas
+from msdoas.doas import single_shot_doas_matrix
 from msdoas.metrics import iou
-from msdoas.modelio import fast_float_mode
 
 CHI2_95_4DOF = 9.4877
 VARIANTS = ("msdoas", "ssdoas", "motion")
@@ -69,26 +66,47 @@ class KalmanFilter:
                10 * self.std_velocity * h, 1e-5, 10 * self.std_velocity * h]
         return mean, np.diag(np.square(std))
 
-    def predict(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        h = mean[3]
-        std = [self.std_position * h, self.std_position * h, 1e-2, self.std_position * h,
-               self.std_velocity * h, self.std_velocity * h, 1e-5, self.std_velocity * h]
-        mean = self.motion @ mean
-        cov = self.motion @ cov @ self.motion.T + np.diag(np.square(std))
-        return mean, cov
+    def predict(self, means: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predict (A, 8) means and (A, 8, 8) covariances of A tracks in one batched step
+        (or one (8,) mean and (8, 8) covariance)."""
+        if means.ndim == 1:
+            mean, cov = self.predict(means[None], covs[None])
+            return mean[0], cov[0]
+        h = means[:, 3]
+        std = np.stack([self.std_position * h, self.std_position * h, np.full_like(h, 1e-2),
+                        self.std_position * h, self.std_velocity * h, self.std_velocity * h,
+                        np.full_like(h, 1e-5), self.std_velocity * h], axis=1)
+        means = means @ self.motion.T
+        covs = self.motion @ covs @ self.motion.T
+        covs[:, np.arange(8), np.arange(8)] += np.square(std)
+        return means, covs
 
     def project(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        h = mean[3]
-        std = [self.std_position * h, self.std_position * h, 1e-1, self.std_position * h]
-        return self.observe @ mean, self.observe @ cov @ self.observe.T + np.diag(np.square(std))
+        """One track's predicted measurement (cx, cy, a, h) and its covariance."""
+        return mean[:4], self._projected_cov(mean[None], cov[None])[0]
 
-    def update(self, mean: np.ndarray, cov: np.ndarray, measurement: np.ndarray
+    def _projected_cov(self, means: np.ndarray, covs: np.ndarray) -> np.ndarray:
+        h = means[:, 3]
+        std = np.stack([self.std_position * h, self.std_position * h, np.full_like(h, 1e-1),
+                        self.std_position * h], axis=1)
+        projected_cov = covs[:, :4, :4].copy()
+        projected_cov[:, np.arange(4), np.arange(4)] += np.square(std)
+        return projected_cov
+
+    def update(self, means: np.ndarray, covs: np.ndarray, measurements: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
-        projected, projected_cov = self.project(mean, cov)
-        gain = np.linalg.solve(projected_cov, (cov @ self.observe.T).T).T
-        mean = mean + gain @ (measurement - projected)
-        cov = cov - gain @ projected_cov @ gain.T
-        return mean, cov
+        """Correct M tracks with their (M, 4) matched (cx, cy, a, h) boxes, batched."""
+        if means.ndim == 1:
+            mean, cov = self.update(means[None], covs[None], measurements[None])
+            return mean[0], cov[0]
+        projected_cov = self._projected_cov(means, covs)
+        cross = covs[:, :, :4]  # cov @ H.T with H = [I 0]
+        gain = np.transpose(np.linalg.solve(projected_cov, np.transpose(cross, (0, 2, 1))),
+                            (0, 2, 1))  # (M, 8, 4)
+        innovation = measurements - means[:, :4]
+        means = means + np.einsum("mij,mj->mi", gain, innovation)
+        covs = covs - gain @ projected_cov @ np.transpose(gain, (0, 2, 1))
+        return means, covs
 
     def gating_matrix(self, means: np.ndarray, covs: np.ndarray,
                       measurements: np.ndarray) -> np.ndarray:
@@ -96,11 +114,8 @@ class KalmanFilter:
 
         Batched over tracks (one NumPy solve per frame, not one per track).
         """
-        h = means[:, 3]
-        std = np.stack([self.std_position * h, self.std_position * h, np.full_like(h, 1e-1),
-                        self.std_position * h], axis=1)
         projected = means[:, :4]
-        projected_cov = covs[:, :4, :4] + np.einsum("ai,ij->aij", np.square(std), np.eye(4))
+        projected_cov = self._projected_cov(means, covs)
         d = measurements[None, :, :] - projected[:, None, :]  # (A, N, 4)
         solved = np.linalg.solve(projected_cov, np.transpose(d, (0, 2, 1)))  # (A, 4, N)
         return np.einsum("ani,ain->an", d, solved)
@@ -108,14 +123,15 @@ class KalmanFilter:
 
 def xywh_to_xyah(boxes: np.ndarray) -> np.ndarray:
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-    return np.c_[boxes[:, 0] + boxes[:, 2] / 2, boxes[:, 1] + boxes[:, 3] / 2,
-                 boxes[:, 2] / boxes[:, 3], boxes[:, 3]]
+    x, y, w, h = boxes.T
+    return np.stack([x + w / 2, y + h / 2, w / h, h], axis=1)
 
 
-def xyah_to_xywh(state: np.ndarray) -> np.ndarray:
-    cx, cy, a, h = state[:4]
+def xyah_to_xywh(states: np.ndarray) -> np.ndarray:
+    """(..., >=4) Kalman states -> (..., 4) x, y, w, h boxes."""
+    cx, cy, a, h = (states[..., k] for k in range(4))
     w = a * h
-    return np.array([cx - w / 2, cy - h / 2, w, h])
+    return np.stack([cx - w / 2, cy - h / 2, w, h], axis=-1)
 
 
 # --------------------------------------------------------------------------- tracks
@@ -123,13 +139,20 @@ def xyah_to_xywh(state: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Track:
-    """One agent: its Kalman state and the features of its last T observations."""
+    """One agent: its Kalman state, its latest feature and its last T encoded observations.
+
+    ``history`` holds the head's projections of the last ``memory`` features, most recent
+    first, in a fixed (memory, H) array shifted on each hit: the LSTM input of all tracks
+    is then one ``np.stack`` per frame, and no feature is projected twice.
+    """
 
     track_id: int
     mean: np.ndarray
     cov: np.ndarray
     memory: int
-    features: deque = field(default_factory=deque)  # most recent first
+    latest: np.ndarray | None = None
+    history: np.ndarray | None = None
+    observed: int = 0
     hits: int = 1
     streak: int = 1
     since_update: int = 0
@@ -140,11 +163,21 @@ class Track:
     def box(self) -> np.ndarray:
         return xyah_to_xywh(self.mean)
 
-    def remember(self, feature: np.ndarray | None) -> None:
-        if feature is not None:
-            self.features.appendleft(feature)
-            while len(self.features) > self.memory:
-                self.features.pop()
+    @property
+    def mature(self) -> bool:
+        """Has T observations: the multi-shot DoAS applies (else the single-shot one)."""
+        return self.observed >= self.memory
+
+    def remember(self, feature: np.ndarray | None, encoded: np.ndarray | None) -> None:
+        if feature is None:
+            return
+        self.latest = feature
+        self.observed += 1
+        if encoded is not None:
+            if self.history is None:
+                self.history = np.zeros((self.memory, len(encoded)), np.float32)
+            self.history[1:] = self.history[:-1]
+            self.history[0] = encoded
 
 
 @dataclass(frozen=True)
@@ -160,6 +193,7 @@ class TrackerSettings:
     min_hits: int = 3
     max_age: int = 30
     gating: bool = True
+    bf16: str | bool = "auto"
 
     @classmethod
     def from_config(cls, section: dict[str, Any]) -> "TrackerSettings":
@@ -197,27 +231,64 @@ class Tracker:
         self.kalman = KalmanFilter()
         self.tracks: list[Track] = []
         self.next_id = 1
-        if head is not None:
+        self.encoder = head
+        if head is not None:  # torch only for the MS-DoAS head: the others start faster
+            import copy
+
+            import torch
+
+            from msdoas.modelio import fast_float_mode, use_bf16
             fast_float_mode()
+            if use_bf16(settings.bf16, torch.device("cpu")):
+                # The LSTM over every track is most of a frame's work; in bf16 it runs
+                # 2.5x faster (AMX). The contrast layer stays fp32.
+                self.encoder = copy.deepcopy(head).to(torch.bfloat16)
 
     # ---------------------------------------------------------------- appearance
-    def appearance(self, tracks: list[Track], features: np.ndarray) -> np.ndarray:
-        """(len(tracks), n) DoAS of each track against each detection feature."""
+    def encode(self, features: np.ndarray) -> np.ndarray | None:
+        """The head's projection of each detection feature (once per detection)."""
+        if self.variant != "msdoas" or len(features) == 0:
+            return None
+        import torch
+        with torch.inference_mode():
+            return self.head.project(torch.from_numpy(features)).numpy()
+
+    def appearance(self, tracks: list[Track], features: np.ndarray,
+                   encoded: np.ndarray | None, feasible: np.ndarray | None = None
+                   ) -> np.ndarray:
+        """(len(tracks), n) DoAS of each track against each detection feature.
+
+        With a ``feasible`` mask (pairs inside the gate), only those pairs are scored and
+        only tracks with one are encoded: the others cost infinity whatever they look like.
+        """
         n = len(features)
         similarity = np.zeros((len(tracks), n))
         if not tracks or n == 0:
             return similarity
-        latest = np.stack([t.features[0] for t in tracks])
-        similarity[:] = single_shot_doas(latest[:, None, :], features[None, :, :])
-        if self.variant == "msdoas":
-            mature = [k for k, t in enumerate(tracks) if len(t.features) >= self.memory]
-            if mature:
-                history = torch.from_numpy(np.stack([np.stack(tracks[k].features)
-                                                     for k in mature]))
-                with torch.no_grad():
-                    agents = self.head.encode_agents(history)  # once per track and frame
-                    doas = self.head.doas_matrix(torch.from_numpy(features), agents).numpy()
-                similarity[mature] = doas
+        needed = feasible.any(axis=1) if feasible is not None else np.ones(len(tracks), bool)
+        mature = needed & np.array([self.variant == "msdoas" and t.mature for t in tracks])
+        young = np.flatnonzero(needed & ~mature)
+        if len(young):
+            latest = np.stack([tracks[k].latest for k in young])
+            similarity[young] = single_shot_doas_matrix(latest, features)
+        if mature.any():
+            import torch
+            rows = np.flatnonzero(mature)
+            # Pad the batch to a multiple of 8 tracks: oneDNN builds a kernel per shape, and
+            # a new one for each track count would cost more than the padding rows.
+            padded = np.zeros((-(-len(rows) // 8) * 8, *tracks[rows[0]].history.shape),
+                              np.float32)
+            padded[:len(rows)] = np.stack([tracks[k].history for k in rows])
+            with torch.inference_mode():
+                history = torch.from_numpy(padded).to(next(self.encoder.parameters()).dtype)
+                agents = self.encoder.encode_projected(history)[:len(rows)].float()
+                p = torch.from_numpy(encoded)
+                if feasible is None:
+                    similarity[rows] = self.head.doas_matrix_projected(p, agents).numpy()
+                else:
+                    pair_rows, pair_cols = np.nonzero(feasible[rows])
+                    similarity[rows[pair_rows], pair_cols] = self.head.doas_projected(
+                        p[pair_cols], agents[pair_rows]).numpy()
         return similarity
 
     # ---------------------------------------------------------------- loop
@@ -226,67 +297,87 @@ class Tracker:
         s = self.settings
         boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
         scores = np.asarray(scores, np.float64).reshape(-1)
-        if features is None:
-            features = np.zeros((len(boxes), 1), np.float32)
-        for track in self.tracks:
-            track.mean, track.cov = self.kalman.predict(track.mean, track.cov)
+        appearance = self.variant != "motion" and features is not None
+        if not appearance:
+            features = np.zeros((len(boxes), 0), np.float32)
+        features = np.ascontiguousarray(features, np.float32)
+        tracks = self.tracks
+        if tracks:
+            means, covs = self.kalman.predict(np.stack([t.mean for t in tracks]),
+                                              np.stack([t.cov for t in tracks]))
+            for k, track in enumerate(tracks):
+                track.mean, track.cov = means[k], covs[k]
+        else:
+            means, covs = np.zeros((0, 8)), np.zeros((0, 8, 8))
         high = np.flatnonzero(scores >= s.high_score)
         low = np.flatnonzero((scores >= s.low_score) & (scores < s.high_score))
+        encoded = self.encode(features) if appearance else None
 
-        tracks = self.tracks
-        track_boxes = np.stack([t.box for t in tracks]) if tracks else np.zeros((0, 4))
+        track_boxes = xyah_to_xywh(means)
         overlap = iou(track_boxes, boxes[high])
-        if self.variant == "motion":
-            cost = 1 - overlap
-        else:
-            similarity = self.appearance(tracks, features[high])
+        feasible = overlap >= s.min_iou
+        if s.gating and len(high) and tracks:
+            feasible &= self.kalman.gating_matrix(means, covs,
+                                                  xywh_to_xyah(boxes[high])) <= CHI2_95_4DOF
+        if appearance:
+            similarity = self.appearance(tracks, features[high],
+                                         None if encoded is None else encoded[high], feasible)
             w = s.appearance_weight
             cost = w * (1 - similarity) + (1 - w) * (1 - overlap)
-        cost = np.where(overlap >= s.min_iou, cost, np.inf)
-        if s.gating and len(high) and tracks:
-            gate = self.kalman.gating_matrix(np.stack([t.mean for t in tracks]),
-                                             np.stack([t.cov for t in tracks]),
-                                             xywh_to_xyah(boxes[high]))
-            cost[gate > CHI2_95_4DOF] = np.inf
+        else:
+            cost = 1 - overlap
+        cost = np.where(feasible, cost, np.inf)
         matches, left_tracks, left_high = associate(cost, s.max_cost)
-        for k, j in matches:
-            self._hit(tracks[k], boxes[high[j]], scores[high[j]], features[high[j]])
+        hits = [(k, high[j]) for k, j in matches]
 
         # Second stage: leftover tracks against low-score detections, by IoU only.
-        rest = [tracks[k] for k in left_tracks]
-        rest_boxes = np.stack([t.box for t in rest]) if rest else np.zeros((0, 4))
-        low_overlap = iou(rest_boxes, boxes[low])
+        low_overlap = iou(track_boxes[left_tracks], boxes[low])
         low_cost = np.where(low_overlap >= s.iou_threshold, 1 - low_overlap, np.inf)
         low_matches, still_left, _ = associate(low_cost, 1 - s.iou_threshold)
-        for k, j in low_matches:
-            self._hit(rest[k], boxes[low[j]], scores[low[j]], features[low[j]])
+        hits += [(left_tracks[k], low[j]) for k, j in low_matches]
+        self._hit(hits, boxes, scores, features if appearance else None, encoded)
         for k in still_left:
-            rest[k].since_update += 1
-            rest[k].streak = 0
+            tracks[left_tracks[k]].since_update += 1
+            tracks[left_tracks[k]].streak = 0
 
         for j in left_high:
-            self._birth(boxes[high[j]], scores[high[j]], features[high[j]])
+            d = high[j]
+            self._birth(boxes[d], scores[d], features[d] if appearance else None,
+                        None if encoded is None else encoded[d])
         self.tracks = [t for t in self.tracks
                        if t.since_update <= s.max_age and (t.confirmed or t.since_update == 0)]
-        return [(t.track_id, t.box, t.score) for t in self.tracks
-                if t.confirmed and t.since_update == 0]
+        shown = [t for t in self.tracks if t.confirmed and t.since_update == 0]
+        shown_boxes = xyah_to_xywh(np.stack([t.mean for t in shown])) if shown else []
+        return [(t.track_id, box, t.score) for t, box in zip(shown, shown_boxes)]
 
-    def _hit(self, track: Track, box: np.ndarray, score: float, feature: np.ndarray) -> None:
-        track.mean, track.cov = self.kalman.update(track.mean, track.cov,
-                                                   xywh_to_xyah(box)[0])
-        track.remember(feature if self.variant != "motion" else None)
-        track.hits += 1
-        track.streak += 1
-        track.since_update = 0
-        track.score = float(score)
-        if track.streak >= self.settings.min_hits:
-            track.confirmed = True
+    def _hit(self, hits: list[tuple[int, int]], boxes: np.ndarray, scores: np.ndarray,
+             features: np.ndarray | None, encoded: np.ndarray | None) -> None:
+        """Kalman-correct every matched track in one batched update, then remember."""
+        if not hits:
+            return
+        rows = [k for k, _ in hits]
+        dets = np.array([d for _, d in hits])
+        means, covs = self.kalman.update(np.stack([self.tracks[k].mean for k in rows]),
+                                         np.stack([self.tracks[k].cov for k in rows]),
+                                         xywh_to_xyah(boxes[dets]))
+        for m, (k, d) in enumerate(hits):
+            track = self.tracks[k]
+            track.mean, track.cov = means[m], covs[m]
+            track.remember(None if features is None else features[d],
+                           None if encoded is None else encoded[d])
+            track.hits += 1
+            track.streak += 1
+            track.since_update = 0
+            track.score = float(scores[d])
+            if track.streak >= self.settings.min_hits:
+                track.confirmed = True
 
-    def _birth(self, box: np.ndarray, score: float, feature: np.ndarray) -> None:
+    def _birth(self, box: np.ndarray, score: float, feature: np.ndarray | None,
+               encoded: np.ndarray | None) -> None:
         mean, cov = self.kalman.initiate(xywh_to_xyah(box)[0])
         track = Track(track_id=self.next_id, mean=mean, cov=cov, memory=self.memory,
                       score=float(score), confirmed=self.settings.min_hits <= 1)
-        track.remember(feature if self.variant != "motion" else None)
+        track.remember(feature, encoded)
         self.next_id += 1
         self.tracks.append(track)
 

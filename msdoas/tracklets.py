@@ -104,6 +104,9 @@ class CropIndex:
     key: np.ndarray  # identity * _BIG + frame, sorted ascending
     frame_order: np.ndarray  # positions sorted by (seq, frame)
     frame_key: np.ndarray  # (seq * _BIG + frame)[frame_order]
+    rank: np.ndarray  # int64 dense rank of each position's identity, 0..identities-1
+    stride: int  # frames per identity row of ``dense`` (the largest frame + 1)
+    dense: np.ndarray  # int32 position of (rank * stride + frame), -1 where no crop
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -129,17 +132,17 @@ def build_index(crops: pd.DataFrame, split_table: pd.DataFrame, split: str) -> C
         raise TrackletError("two crops of one identity in one frame: the crops are corrupt")
     frame_key_all = seq.astype(np.int64) * _BIG + frame
     frame_order = np.argsort(frame_key_all, kind="stable")
+    # A dense (identity, frame) -> position table: run lookups are one gather, not a
+    # binary search per element (identities x frames int32: 2 MB for 500 x 1050).
+    rank = np.cumsum(np.r_[False, identity[1:] != identity[:-1]]).astype(np.int64)
+    stride = int(frame.max()) + 1 if len(frame) else 1
+    dense = np.full((int(rank[-1]) + 1 if len(rank) else 0) * stride, -1, np.int32)
+    dense[rank * stride + frame] = np.arange(len(frame), dtype=np.int32)
     return CropIndex(seq_names=seq_names, seq=seq,
                      crop_index=rows["crop_index"].to_numpy(np.int64)[order], frame=frame,
                      id=rows["id"].to_numpy(np.int32)[order], identity=identity, key=key,
-                     frame_order=frame_order, frame_key=frame_key_all[frame_order])
-
-
-def _lookup(sorted_keys: np.ndarray, wanted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Positions of ``wanted`` keys in ``sorted_keys`` and whether each exists."""
-    pos = np.searchsorted(sorted_keys, wanted)
-    pos = np.minimum(pos, len(sorted_keys) - 1)
-    return pos, sorted_keys[pos] == wanted
+                     frame_order=frame_order, frame_key=frame_key_all[frame_order],
+                     rank=rank, stride=stride, dense=dense)
 
 
 def _diffs(count: int, length: int, formulation: int, positive: bool,
@@ -148,16 +151,16 @@ def _diffs(count: int, length: int, formulation: int, positive: bool,
 
     For positives the run is x0..xT (d_0 first), for negatives x1..xT.
     """
-    diffs = np.ones((count, length - 1), np.int64)
+    diffs = np.ones((count, length - 1), np.int32)
     if formulation == 2 and positive:
-        diffs[:, 0] = rng.integers(1, settings.F + 1, size=count)
+        diffs[:, 0] = rng.integers(1, settings.F + 1, size=count, dtype=np.int32)
     elif formulation in (3, 5):
         slots = length - 1
         steps = rng.integers(1, min(settings.S, slots) + 1, size=count)
-        ranks = np.argsort(rng.random((count, slots)), axis=1)
-        chosen = ranks < steps[:, None]
-        sizes = rng.integers(2, settings.F + 1, size=(count, slots))
-        diffs = np.where(chosen, sizes, 1)
+        # A uniform subset of `steps` slots: a random permutation's values below `steps`.
+        permutation = np.argsort(rng.random((count, slots), dtype=np.float32), axis=1)
+        chosen = permutation < steps[:, None]
+        diffs[chosen] = rng.integers(2, settings.F + 1, size=int(chosen.sum()), dtype=np.int32)
     return diffs
 
 
@@ -166,21 +169,26 @@ def _agent_runs(index: CropIndex, count: int, length: int, formulation: int, pos
     """(count, length) positions of runs of one identity with the formulation's frame steps.
 
     Rejection sampling: draw a first (most recent) crop and the steps, keep the draws whose
-    every element exists. Raises :class:`TrackletError` when the split cannot supply them.
+    every element exists (one gather in the dense (identity, frame) table). Raises
+    :class:`TrackletError` when the split cannot supply them.
     """
     found: list[np.ndarray] = []
-    have, tries, drawn = 0, 0, 0
+    have, tries, drawn, accepted = 0, 0, 0, 0
     while have < count:
-        batch = max(1024, 2 * (count - have))
+        rate = accepted / drawn if accepted else 0.5
+        batch = max(1024, int(1.1 * (count - have) / rate))
         start = rng.integers(len(index), size=batch)
         diffs = _diffs(batch, length, formulation, positive, settings, rng)
-        offsets = np.concatenate([np.zeros((batch, 1), np.int64), np.cumsum(diffs, axis=1)],
-                                 axis=1)
-        wanted = index.key[start][:, None] - offsets
-        pos, exists = _lookup(index.key, wanted)
-        ok = exists.all(axis=1)
-        found.append(pos[ok])
+        frames = np.empty((batch, length), np.int64)
+        frames[:, 0] = index.frame[start]
+        frames[:, 1:] = frames[:, :1] - np.cumsum(diffs, axis=1)
+        inside = frames[:, -1] >= 1  # frames decrease along the run
+        flat = index.rank[start][:, None] * index.stride + np.maximum(frames, 0)
+        pos = index.dense[flat]
+        ok = inside & (pos >= 0).all(axis=1)
+        found.append(pos[ok].astype(np.int64))
         have += int(ok.sum())
+        accepted += int(ok.sum())
         drawn += batch
         tries += 1
         if tries >= 200 or (tries >= 5 and have == 0):
@@ -310,6 +318,11 @@ def _mode(identity: np.ndarray) -> np.ndarray:
     """Row-wise mode (ties: the smallest code; with N < T/2 the agent never ties)."""
     sorted_ids = np.sort(identity, axis=1)
     n, t = sorted_ids.shape
+    # A value held by more than half of a row sits in its sorted middle: the usual case
+    # (N < T/2), in one comparison instead of run counting.
+    middle = sorted_ids[:, t // 2]
+    if ((identity == middle[:, None]).sum(axis=1) * 2 > t).all():
+        return middle
     starts = np.ones((n, t), bool)
     starts[:, 1:] = sorted_ids[:, 1:] != sorted_ids[:, :-1]
     run_id = np.cumsum(starts, axis=1) - 1

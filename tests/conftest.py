@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -29,3 +31,23 @@ def small_synth(tmp_path_factory: pytest.TempPathFactory):
     plans = plan_sequences(settings, 5)
     stats = [generate_sequence(p, settings, 5, root, progress=False) for p in plans]
     return root, settings, plans, stats
+
+
+def run_snakemake(workdir: Path, *args: str, check: bool = True,
+                  env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """``snakemake -s <project>/Snakefile --directory workdir --cores 2 ...``."""
+    command = [sys.executable, "-m", "snakemake", "-s", str(PROJECT / "Snakefile"),
+               "--directory", str(workdir), "--cores", "2", *args]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
+    if check and result.returncode != 0:
+        raise AssertionError(f"snakemake failed:\n{result.stdout[-3000:]}\n"
+                             f"{result.stderr[-3000:]}")
+    return result
+
+
+@pytest.fixture(scope="session")
+def small_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A complete run of tests/config.small.yaml (the whole pipeline, tiny), done once."""
+    workdir = tmp_path_factory.mktemp("small-run")
+    run_snakemake(workdir, "all", "--configfile", str(SMALL_CONFIG))
+    return workdir

@@ -46,6 +46,15 @@ def test_default_config_is_valid_and_documented_in_the_schema(config):
     (lambda c: c["tracklets"]["sizes"].update(val=1), "'tracklets.sizes.val'"),
     (lambda c: c["embedding"].update(margins=[0.7, 0.3]), "needs the positive margin below"),
     (lambda c: c["crops"].update(min_visibility=1.2), "'crops.min_visibility': 1.2 is greater"),
+    (lambda c: c["tracker"].update(appearance_weight=1.5), "'tracker.appearance_weight': 1.5 "
+     "is greater than the maximum of 1. Allowed: type number; range [0, 1]"),
+    (lambda c: c["tracker"].update(max_cost=-0.1), "'tracker.max_cost': -0.1 is less than"),
+    (lambda c: c["tracker"]["detector_scores"].update(SDP=[0.6, 0.2]), "has low > high"),
+    (lambda c: c["head"].update(per_set={"TR9": {"lr": 0.1}}),
+     "'head.per_set.TR9' is unknown. Allowed keys here: names matching ^TR[1-5]$"),
+    (lambda c: c["head"].update(per_set={"TR3": {"learning_rate": 0.1}}),
+     "'head.per_set.TR3.learning_rate' is unknown. Allowed keys here: hidden, contrast"),
+    (lambda c: c["head"].update(per_set={"TR3": {"lr": 0}}), "'head.per_set.TR3.lr': 0 is"),
 ])
 def test_bad_values_name_the_key_and_the_allowed_range(config, edit, message):
     edit(config)

@@ -17,6 +17,7 @@ from msdoas.embedding import (CropSet, EmbeddingArch, TrainSettings,
                               layer_shapes, load_model, n2m_loss, pair_scores, read_features,
                               sample_pairs, save_model, single_shot_doas, train_embedding,
                               write_features)
+from msdoas.doas import single_shot_doas_matrix
 from msdoas.evaluation import max_accuracy
 from msdoas.modelio import ModelFileError
 
@@ -67,6 +68,11 @@ def test_single_shot_doas():
     assert s[0] == pytest.approx(1.0)
     assert s[1] == pytest.approx(1 - math.tanh(0.5))
     assert s[0] > s[1] > s[2] > 0
+    # The all-pairs form by one matrix product agrees with the broadcast definition.
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(5, 16)) / 4, rng.normal(size=(7, 16)) / 4
+    np.testing.assert_allclose(single_shot_doas_matrix(x, y),
+                               single_shot_doas(x[:, None], y[None]), atol=1e-5)
 
 
 def test_sample_pairs_respect_identity_and_frame_gap():

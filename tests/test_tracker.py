@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 
 import motmetrics
@@ -101,9 +102,9 @@ def test_low_score_detections_only_continue_tracks():
 class CountingHead(MSDoASHead):
     calls: list[int] = []
 
-    def encode_agents(self, history):
-        CountingHead.calls.append(history.shape[0])
-        return super().encode_agents(history)
+    def encode_projected(self, projected_history):
+        CountingHead.calls.append(projected_history.shape[0])
+        return super().encode_projected(projected_history)
 
 
 def test_msdoas_variant_encodes_each_track_once_per_frame():
@@ -116,11 +117,44 @@ def test_msdoas_variant_encodes_each_track_once_per_frame():
     tracker = Tracker(TrackerSettings(min_hits=1), "msdoas", head, memory=5)
     track_sequence(tracker, truth, features, 30)
     # One batched LSTM call per frame once tracks have 5 observations, with every mature
-    # track in it (3 people), never one call per (track, detection) pair.
-    assert CountingHead.calls and max(CountingHead.calls) == 3
+    # track in it (3 people, padded to a batch of 8), never one call per pair.
+    assert CountingHead.calls and set(CountingHead.calls) == {8}
     assert len(CountingHead.calls) <= 30
     with pytest.raises(ValueError, match="needs a trained MS-DoAS head"):
         Tracker(TrackerSettings(), "msdoas")
+
+
+@pytest.mark.parametrize("contrast", ["interaction", "concat"])
+def test_cached_projections_give_the_heads_own_doas(contrast):
+    """The tracker keeps projected features and splits the FC layer; the DoAS it uses must
+    equal the head's plain forward pass over the raw last-T features."""
+    torch.manual_seed(1)
+    head = MSDoASHead(HeadArch(feature_dim=12, hidden=6, contrast=contrast,
+                               contrast_hidden=5)).eval()
+    rng = np.random.default_rng(1)
+    tracker = Tracker(TrackerSettings(min_hits=1, gating=False, min_iou=0.0, bf16=False),
+                      "msdoas", head, memory=4)
+    raw: dict[int, list[np.ndarray]] = {}
+    boxes = np.array([[10.0, 10, 20, 50], [100.0, 10, 20, 50], [200.0, 10, 20, 50]])
+    for frame in range(6):
+        feats = rng.normal(size=(3, 12)).astype(np.float32)
+        out = tracker.update(boxes + frame, np.full(3, 0.9), feats)
+        for (tid, _, _), f in zip(sorted(out, key=lambda o: o[0]), feats):
+            raw.setdefault(tid, []).insert(0, f)
+    tracks = tracker.tracks
+    assert all(t.mature for t in tracks)
+    detections = rng.normal(size=(5, 12)).astype(np.float32)
+    got = tracker.appearance(tracks, detections, tracker.encode(detections))
+    for a, track in enumerate(tracks):
+        history = torch.from_numpy(np.stack(raw[track.track_id][:4]))
+        with torch.no_grad():
+            want = head.doas(torch.from_numpy(detections),
+                             history.unsqueeze(0).expand(5, -1, -1)).numpy()
+        np.testing.assert_allclose(got[a], want, rtol=1e-4, atol=1e-5)
+    # The bf16 LSTM (where the CPU has it) stays within bf16 rounding of the fp32 values.
+    tracker.encoder = copy.deepcopy(head).to(torch.bfloat16)
+    rounded = tracker.appearance(tracks, detections, tracker.encode(detections))
+    np.testing.assert_allclose(rounded, got, atol=0.03)
 
 
 # ------------------------------------------------------------------ metrics
@@ -200,3 +234,25 @@ def test_hota_is_perfect_on_gt_and_penalises_identity_swaps():
     sample = mot.read_results(os.path.join(MOTMETRICS_DATA, "TUD-Campus", "test.txt"))
     row = metrics.evaluate({"s": (gt, sample)}).loc["s"]
     assert 0.3 < row["HOTA"] < 0.5 and min(row["DetA"], row["AssA"]) <= row["HOTA"]
+
+
+def test_batched_kalman_steps_equal_one_track_at_a_time():
+    kf = KalmanFilter()
+    rng = np.random.default_rng(3)
+    states = [kf.initiate(np.array([rng.uniform(0, 500), rng.uniform(0, 300), 0.4,
+                                    rng.uniform(50, 200)])) for _ in range(4)]
+    means, covs = (np.stack(x) for x in zip(*states))
+    measurements = means[:, :4] + rng.normal(0, 2, (4, 4)) * [1, 1, 0.01, 1]
+    batch_pred = kf.predict(means, covs)
+    batch_upd = kf.update(*batch_pred, measurements)
+    for k, (mean, cov) in enumerate(states):
+        pred = kf.predict(mean, cov)
+        upd = kf.update(*pred, measurements[k])
+        np.testing.assert_allclose(batch_pred[0][k], pred[0])
+        np.testing.assert_allclose(batch_upd[0][k], upd[0], rtol=1e-10)
+        np.testing.assert_allclose(batch_upd[1][k], upd[1], rtol=1e-10, atol=1e-12)
+        # The textbook gain P H^T S^-1, written out.
+        projected, s = kf.project(*pred)
+        gain = pred[1][:, :4] @ np.linalg.inv(s)
+        np.testing.assert_allclose(upd[0], pred[0] + gain @ (measurements[k] - projected),
+                                   rtol=1e-8)

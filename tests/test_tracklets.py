@@ -161,3 +161,12 @@ def test_empty_split_is_named(world):
     crops, identities = world
     with pytest.raises(TrackletError, match="no 'val' identities"):
         build_index(crops, identities.assign(split="train"), "val")
+
+
+def test_mode_takes_the_majority_fast_and_breaks_ties_by_the_smallest_code():
+    from msdoas.tracklets import _mode
+    majority = np.array([[5, 2, 5, 5, 9], [1, 1, 7, 1, 1]])
+    np.testing.assert_array_equal(_mode(majority), [5, 1])
+    # No majority in the second row: the general path, ties to the smallest code.
+    mixed = np.array([[5, 2, 5, 5, 9, 5], [3, 3, 8, 8, 1, 2]])
+    np.testing.assert_array_equal(_mode(mixed), [5, 3])

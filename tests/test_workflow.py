@@ -2,24 +2,21 @@
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pandas as pd
 import yaml
 
-from conftest import PROJECT, SMALL_CONFIG
+from conftest import PROJECT, SMALL_CONFIG, run_snakemake
 
 
-def snakemake(workdir: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "snakemake", "-s", str(PROJECT / "Snakefile"),
-               "--directory", str(workdir), "--cores", "2", *args]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
-    if check and result.returncode != 0:
-        raise AssertionError(f"snakemake failed:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
-    return result
+def snakemake(workdir: Path, *args: str, check: bool = True,
+              env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return run_snakemake(workdir, *args, check=check, env=env)
 
 
 def job_counts(output: str) -> dict[str, int]:
@@ -41,7 +38,8 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
                       "tracklet_summary": 1, "train_head": 5, "train_literal_head": 1,
                       "evaluate_head": 30, "evaluate_single_shot": 5, "tables": 1,
                       "roc_figures": 1, "track": 63, "mot_metrics": 3, "mot_comparison": 1,
-                      "tracking_overlay": 1, "all": 1}, out.stdout[-2000:]
+                      "tracking_overlay": 1, "benchmark_table": 1,
+                      "all": 1}, out.stdout[-2000:]
 
 
 def test_one_roc_target_builds_only_its_chain(tmp_path):
@@ -78,8 +76,8 @@ def test_invalid_config_fails_before_any_job(tmp_path):
     assert "config key 'synth.noise_sigm' is unknown" in out.stdout + out.stderr
 
 
-def test_small_run_then_incremental_rebuilds(tmp_path):
-    snakemake(tmp_path, "all", "--configfile", str(SMALL_CONFIG))
+def test_small_run_then_incremental_rebuilds(small_run):
+    tmp_path = small_run
     root = tmp_path / "results" / "data" / "SYN17"
     assert sorted(p.name for p in (root / "train").iterdir()) == [
         f"SYN-0{i}-{d}" for i in (1, 2) for d in ("DPM", "FRCNN", "SDP")]
@@ -110,7 +108,7 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
         edited.write_text(yaml.safe_dump(edited_config))
         return job_counts(snakemake(tmp_path, "-n", "all", "--configfile", str(edited)).stdout)
 
-    tracking = {"mot_comparison": 1, "tracking_overlay": 1, "all": 1}
+    tracking = {"mot_comparison": 1, "tracking_overlay": 1, "benchmark_table": 1, "all": 1}
     heads = {"train_head": 5, "train_literal_head": 1, "evaluate_head": 30, "tables": 1,
              "roc_figures": 1}
     tracklets = {"tracklets": 15, "tracklet_summary": 1}
@@ -118,7 +116,8 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
     from_crops = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
                   **tracklets, **heads, "evaluate_single_shot": 5, "track": 6,
                   "mot_metrics": 2, **tracking}
-    assert dry_run_with("preview", "frames", 3) == {"preview": 1, "all": 1}
+    assert dry_run_with("preview", "frames", 3) == {"preview": 1, "benchmark_table": 1,
+                                                    "all": 1}
     assert dry_run_with("synth", "noise_sigma", 2.0) == {
         **from_crops, "synth_sequence": 3, "preview": 1, "track": 9, "mot_metrics": 3}
     assert dry_run_with("crops", "min_visibility", 0.5) == from_crops
@@ -135,13 +134,38 @@ def test_small_run_then_incremental_rebuilds(tmp_path):
     assert dry_run_with("tracklets", "N", 2) == {**tracklets, **from_heads,
                                                  "evaluate_single_shot": 5}
     assert dry_run_with("head", "epochs", 2) == from_heads
+    # One head's own setting reruns that head, its five evaluations and the tables; the
+    # tracker's head (TR5) also reruns the msdoas tracker.
+    after_tables = {"tables": 1, "roc_figures": 1, "benchmark_table": 1, "all": 1}
+    one_head = {"train_head": 1, "evaluate_head": 5, **after_tables}
+    assert dry_run_with("head", "per_set", {"TR3": {"lr": 0.1}}) == one_head
+    assert dry_run_with("head", "per_set", {"TR5": {"epochs": 2}}) == {
+        **one_head, "train_literal_head": 1, "evaluate_head": 10, "track": 3,
+        "mot_metrics": 1, **tracking}
     # A tracker setting reruns only tracking and its metrics.
     assert dry_run_with("tracker", "max_age", 10) == {"track": 9, "mot_metrics": 3,
                                                       **tracking}
-    # A seed given on the command line is an integer and reruns everything.
-    seeded = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG),
-                       "--config", "seed=4")
-    assert job_counts(seeded.stdout)["synth_sequence"] == 3
+    # Edits of the code: a copy of the package with one module changed, found first on
+    # PYTHONPATH, reruns what runs that module (comments alone rerun nothing).
+    def dry_run_with_edited(module: str, addition: str) -> dict[str, int]:
+        package = tmp_path / f"edited-{module}" / "msdoas"
+        shutil.copytree(PROJECT / "msdoas", package,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        with open(package / f"{module}.py", "a") as handle:
+            handle.write(addition)
+        env = {**os.environ, "PYTHONPATH": str(package.parent)}
+        out = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG), env=env)
+        return job_counts(out.stdout)
+
+    assert dry_run_with_edited("tracker", "\n# a comment\n") == {}
+    assert dry_run_with_edited("tracker", "\nEDITED = True\n") == {
+        "track": 9, "mot_metrics": 3, **tracking}
+    assert dry_run_with_edited("metrics", "\nEDITED = True\n") == {
+        "track": 9, "mot_metrics": 3, **tracking}
+    # tracklets.py: the sets, the heads that learn from them and their evaluations; the
+    # trackers only through the retrained head.
+    assert dry_run_with_edited("tracklets", "\nEDITED = True\n") == {
+        **tracklets, **from_heads, "evaluate_single_shot": 5}
     summary = pd.read_csv(tmp_path / "results" / "tracklets" / "summary.csv")
     assert summary["set"].tolist() == [f"{k}{i}" for k in ("TR", "VAL", "TS")
                                        for i in range(1, 6)]

@@ -2,6 +2,7 @@
 import json
 
 from msdoas import pipeline
+from msdoas.provenance import code_version
 
 SEQUENCES = pipeline.sequences(config)
 UNIQUE_SEQUENCES = pipeline.unique_sequences(config)

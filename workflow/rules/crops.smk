@@ -10,16 +10,19 @@ rule crops:
     output:
         "results/crops/{seq}.parquet",
     params:
+        code=code_version("crops"),
         sequence_dir=lambda w: UNIQUE_BY_BASE[w.seq].path,
         classes=" ".join(map(str, config["crops"]["classes"])),
         min_visibility=config["crops"]["min_visibility"],
     threads: 1
     resources:
         mem_mb=2000,
+    benchmark:
+        "results/benchmarks/crops/{seq}.tsv"
     log:
         "results/logs/crops/{seq}.log",
     shell:
-        "python -m msdoas crops --sequence-dir {params.sequence_dir} --out {output}"
+        "python -m msdoas crops --threads {threads} --sequence-dir {params.sequence_dir} --out {output}"
         " --classes {params.classes} --min-visibility {params.min_visibility} 2> {log}"
 
 
@@ -30,6 +33,7 @@ rule identity_split:
     output:
         "results/splits/identities.parquet",
     params:
+        code=code_version("split"),
         folders=" ".join(ref.split or "train" for ref in UNIQUE_SEQUENCES),
         val_fraction=config["split"]["val_fraction"],
         test_fraction=config["split"]["test_fraction"],
@@ -37,6 +41,8 @@ rule identity_split:
     threads: 1
     resources:
         mem_mb=1000,
+    benchmark:
+        "results/benchmarks/split/identities.tsv"
     log:
         "results/logs/split/identities.log",
     shell:

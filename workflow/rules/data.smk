@@ -11,15 +11,18 @@ if SYNTHETIC:
             images=[directory(p) for p in expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/img1",
                                                  det=DETECTORS)],
         params:
+            code=code_version("synth"),
             job=lambda wildcards: pipeline.synth_job(config, wildcards.base),
             root=SYNTH_ROOT,
         threads: 1
         resources:
             mem_mb=1500,
+        benchmark:
+            "results/benchmarks/synth/{split}-{base}.tsv"
         log:
             "results/logs/synth/{split}-{base}.log",
         shell:
-            "python -m msdoas synth --root {params.root} --job {params.job:q} 2> {log}"
+            "python -m msdoas synth --threads {threads} --root {params.root} --job {params.job:q} 2> {log}"
 
 
 rule dataset:
@@ -38,11 +41,14 @@ rule preview:
     output:
         "results/preview/{seq}.jpg",
     params:
+        code=code_version("preview"),
         sequence_dir=lambda w: SEQUENCE_BY_NAME[w.seq].path,
         frames=config["preview"]["frames"],
     threads: 1
     resources:
         mem_mb=1000,
+    benchmark:
+        "results/benchmarks/preview/{seq}.tsv"
     log:
         "results/logs/preview/{seq}.log",
     shell:

@@ -10,16 +10,19 @@ rule train_embedding:
         model="results/embedding/model.pt",
         history="results/embedding/training.csv",
     params:
+        code=code_version("train-embedding"),
         settings=pipeline.embedding_training_json(config),
         seed=config["seed"],
         device=config["device"],
     threads: 2
     resources:
         mem_mb=6000,
+    benchmark:
+        "results/benchmarks/embedding/train.tsv"
     log:
         "results/logs/embedding/train.log",
     shell:
-        "python -m msdoas train-embedding --crops {input.crops} --split {input.split}"
+        "python -m msdoas train-embedding --threads {threads} --crops {input.crops} --split {input.split}"
         " --settings {params.settings:q} --seed {params.seed} --device {params.device}"
         " --out-model {output.model} --out-history {output.history} 2> {log}"
 
@@ -32,14 +35,17 @@ rule embed_features:
     output:
         "results/features/{seq}.parquet",
     params:
+        code=code_version("embed"),
         settings=pipeline.embedding_inference_json(config),
         device=config["device"],
-    threads: 2
+    threads: 1
     resources:
         mem_mb=3000,
+    benchmark:
+        "results/benchmarks/features/{seq}.tsv"
     log:
         "results/logs/features/{seq}.log",
     shell:
-        "python -m msdoas embed --model {input.model} --crops {input.crops}"
+        "python -m msdoas embed --threads {threads} --model {input.model} --crops {input.crops}"
         " --split {input.split} --settings {params.settings:q} --device {params.device}"
         " --out {output} 2> {log}"

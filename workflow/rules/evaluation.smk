@@ -21,13 +21,17 @@ rule evaluate_head:
         features=FEATURES,
     output:
         "results/roc/{head}_TS{j}.csv",
+    params:
+        code=code_version("evaluate"),
     threads: 1
     resources:
         mem_mb=2000,
+    benchmark:
+        "results/benchmarks/roc/{head}_TS{j}.tsv"
     log:
         "results/logs/roc/{head}_TS{j}.log",
     shell:
-        "python -m msdoas evaluate --model {input.model} --tracklets {input.tracklets}"
+        "python -m msdoas evaluate --threads {threads} --model {input.model} --tracklets {input.tracklets}"
         " --features {input.features} --out {output} 2> {log}"
 
 
@@ -38,13 +42,17 @@ rule evaluate_single_shot:
         features=FEATURES,
     output:
         "results/roc/ssdoas_TS{j}.csv",
+    params:
+        code=code_version("evaluate"),
     threads: 1
     resources:
         mem_mb=2000,
+    benchmark:
+        "results/benchmarks/roc/ssdoas_TS{j}.tsv"
     log:
         "results/logs/roc/ssdoas_TS{j}.log",
     shell:
-        "python -m msdoas evaluate --model ssdoas --tracklets {input.tracklets}"
+        "python -m msdoas evaluate --threads {threads} --model ssdoas --tracklets {input.tracklets}"
         " --features {input.features} --out {output} 2> {log}"
 
 
@@ -58,9 +66,13 @@ rule tables:
                         category="Tables"),
         f1_md="results/tables/f1.md",
         accuracy_md="results/tables/accuracy.md",
+    params:
+        code=code_version("tables"),
     threads: 1
     resources:
         mem_mb=1000,
+    benchmark:
+        "results/benchmarks/tables/matrix.tsv"
     log:
         "results/logs/tables/matrix.log",
     shell:
@@ -73,9 +85,13 @@ rule roc_figures:
         MATRIX_ROCS + EXTRA_ROCS,
     output:
         [report(p, caption="../report/roc.rst", category="ROC curves") for p in ROC_FIGURES],
+    params:
+        code=code_version("roc-figures"),
     threads: 1
     resources:
         mem_mb=1500,
+    benchmark:
+        "results/benchmarks/figures/roc.tsv"
     log:
         "results/logs/figures/roc.log",
     shell:

@@ -1,7 +1,6 @@
 # Stage 5, heads: one MS-DoAS head per training set TR1..TR5 (model selection on VALi), and
 # the literal separable "concat" head as an ablation.
 
-HEAD_JSON = json.dumps(config["head"], sort_keys=True)
 
 
 wildcard_constraints:
@@ -17,15 +16,18 @@ rule train_head:
         model="results/heads/TR{i}.pt",
         history="results/heads/TR{i}.csv",
     params:
-        settings=HEAD_JSON,
+        code=code_version("train-head"),
+        settings=lambda w: pipeline.head_settings_json(config, f"TR{w.i}"),
         seed=lambda w: config["seed"] + int(w.i),
-    threads: 2
+    threads: 1
     resources:
         mem_mb=3000,
+    benchmark:
+        "results/benchmarks/heads/TR{i}.tsv"
     log:
         "results/logs/heads/TR{i}.log",
     shell:
-        "python -m msdoas train-head --train {input.train} --val {input.val}"
+        "python -m msdoas train-head --threads {threads} --train {input.train} --val {input.val}"
         " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
         " --out-model {output.model} --out-history {output.history} 2> {log}"
 
@@ -40,14 +42,17 @@ rule train_literal_head:
         model="results/heads/concat-TR{i}.pt",
         history="results/heads/concat-TR{i}.csv",
     params:
-        settings=HEAD_JSON,
+        code=code_version("train-head"),
+        settings=lambda w: pipeline.head_settings_json(config, f"TR{w.i}"),
         seed=lambda w: config["seed"] + int(w.i),
-    threads: 2
+    threads: 1
     resources:
         mem_mb=3000,
+    benchmark:
+        "results/benchmarks/heads/concat-TR{i}.tsv"
     log:
         "results/logs/heads/concat-TR{i}.log",
     shell:
-        "python -m msdoas train-head --contrast concat --train {input.train} --val {input.val}"
+        "python -m msdoas train-head --threads {threads} --contrast concat --train {input.train} --val {input.val}"
         " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
         " --out-model {output.model} --out-history {output.history} 2> {log}"

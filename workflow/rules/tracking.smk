@@ -1,8 +1,12 @@
-# Stage 7, tracking: the online tracker (variants msdoas, ssdoas, motion) on every tracked
-# sequence and detector copy, the MOTChallenge metrics per variant, their comparison, and
-# an overlay video of one tracked sequence.
+# Stage 7, tracking: the detections' features (one job per sequence for all its detector
+# copies), the online tracker (variants msdoas, ssdoas, motion) on every tracked sequence
+# and detector copy, the MOTChallenge metrics per variant, their comparison, and an overlay
+# video of one tracked sequence.
+
+import re
 
 TRACKED = {ref.name: ref for ref in pipeline.tracked_sequences(config)}
+TRACKED_BY_BASE = pipeline.group_by_base(TRACKED.values())
 VARIANTS = config["tracker"]["variants"]
 TRACKER_JSON = json.dumps(config["tracker"], sort_keys=True)
 TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
@@ -17,42 +21,79 @@ if TRACKED:
 
 wildcard_constraints:
     variant="|".join(VARIANTS),
+    tracked_base="|".join(re.escape(b) for b in TRACKED_BY_BASE) or "^$",
 
 
-def tracking_models(wildcards):
-    models = {}
+def tracking_inputs(wildcards):
+    inputs = {}
     if wildcards.variant != "motion":
-        models["embedding"] = "results/embedding/model.pt"
+        inputs["detections"] = f"results/detections/{TRACKED[wildcards.seq].base}"
     if wildcards.variant == "msdoas":
-        models["head"] = TRACKING_HEAD
-    return models
+        inputs["head"] = TRACKING_HEAD
+    return inputs
+
+
+def tracking_options(wildcards, input):
+    options = []
+    if "detections" in input.keys():
+        options.append(f"--detections {input.detections}/{wildcards.seq}.parquet")
+    if "head" in input.keys():
+        options.append(f"--head {input.head}")
+    return " ".join(options)
+
+
+rule embed_detections:
+    """Features of every detection of one sequence's detector copies (frames decoded once)."""
+    input:
+        model="results/embedding/model.pt",
+        seqinfo=lambda w: [ref.seqinfo for ref in TRACKED_BY_BASE[w.tracked_base]],
+        det=lambda w: [ref.det for ref in TRACKED_BY_BASE[w.tracked_base]],
+    output:
+        directory("results/detections/{tracked_base}"),
+    params:
+        code=code_version("embed-detections"),
+        dirs=lambda w: " ".join(ref.path for ref in TRACKED_BY_BASE[w.tracked_base]),
+        out=lambda w, output: " ".join(f"{output[0]}/{ref.name}.parquet"
+                                       for ref in TRACKED_BY_BASE[w.tracked_base]),
+        settings=pipeline.embedding_inference_json(config),
+        device=config["device"],
+    threads: 1
+    resources:
+        mem_mb=3000,
+    benchmark:
+        "results/benchmarks/detections/{tracked_base}.tsv"
+    log:
+        "results/logs/detections/{tracked_base}.log",
+    shell:
+        "python -m msdoas embed-detections --threads {threads} --model {input.model} --sequence-dirs {params.dirs}"
+        " --settings {params.settings:q} --device {params.device} --out {params.out}"
+        " 2> {log}"
 
 
 rule track:
     input:
-        unpack(tracking_models),
+        unpack(tracking_inputs),
         seqinfo=lambda w: TRACKED[w.seq].seqinfo,
         det=lambda w: TRACKED[w.seq].det,
     output:
         "results/tracking/{variant}/{seq}.txt",
     params:
+        code=code_version("track"),
         sequence_dir=lambda w: TRACKED[w.seq].path,
         settings=TRACKER_JSON,
         memory=config["tracklets"]["T"],
-        bf16=str(config["embedding"]["bf16"]).lower(),
-        device=config["device"],
-        models=lambda w, input: " ".join(f"--{k} {v}" for k, v in input.items()
-                                         if k in ("embedding", "head")),
+        options=tracking_options,
     threads: 1
     resources:
         mem_mb=2000,
+    benchmark:
+        "results/benchmarks/tracking/{variant}/{seq}.tsv"
     log:
         "results/logs/tracking/{variant}/{seq}.log",
     shell:
-        "python -m msdoas track --variant {wildcards.variant} --sequence-dir"
-        " {params.sequence_dir} {params.models} --settings {params.settings:q}"
-        " --memory {params.memory} --bf16 {params.bf16} --device {params.device}"
-        " --out {output} 2> {log}"
+        "python -m msdoas track --threads {threads} --variant {wildcards.variant} --sequence-dir"
+        " {params.sequence_dir} {params.options} --settings {params.settings:q}"
+        " --memory {params.memory} --out {output} 2> {log}"
 
 
 rule mot_metrics:
@@ -65,14 +106,17 @@ rule mot_metrics:
                    category="Tracking"),
         md="results/tables/mot_{variant}.md",
     params:
+        code=code_version("mot-metrics"),
         dirs=" ".join(ref.path for ref in TRACKED.values()),
     threads: 1
     resources:
         mem_mb=2000,
+    benchmark:
+        "results/benchmarks/tracking/metrics_{variant}.tsv"
     log:
         "results/logs/tracking/metrics_{variant}.log",
     shell:
-        "python -m msdoas mot-metrics --results {input.results} --sequence-dirs {params.dirs}"
+        "python -m msdoas mot-metrics --threads {threads} --results {input.results} --sequence-dirs {params.dirs}"
         " --title 'Tracker {wildcards.variant}' --out-csv {output.csv} --out-md {output.md}"
         " 2> {log}"
 
@@ -84,9 +128,13 @@ rule mot_comparison:
         csv=report("results/tables/mot_comparison.csv", caption="../report/mot.rst",
                    category="Tracking"),
         md="results/tables/mot_comparison.md",
+    params:
+        code=code_version("mot-comparison"),
     threads: 1
     resources:
         mem_mb=500,
+    benchmark:
+        "results/benchmarks/tracking/comparison.tsv"
     log:
         "results/logs/tracking/comparison.log",
     shell:
@@ -105,11 +153,14 @@ if TRACKED:
             report(f"results/figures/tracking_{OVERLAY_SEQUENCE}.mp4",
                    caption="../report/overlay.rst", category="Tracking"),
         params:
+            code=code_version("overlay"),
             sequence_dir=TRACKED[OVERLAY_SEQUENCE].path,
             frames=config["tracker"]["overlay_frames"],
         threads: 1
         resources:
             mem_mb=1000,
+        benchmark:
+            "results/benchmarks/tracking/overlay.tsv"
         log:
             "results/logs/tracking/overlay.log",
         shell:

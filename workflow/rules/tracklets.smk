@@ -16,15 +16,18 @@ rule tracklets:
     output:
         "results/tracklets/{tset}.parquet",
     params:
+        code=code_version("tracklets"),
         settings=json.dumps(config["tracklets"], sort_keys=True),
         seed=config["seed"],
     threads: 1
     resources:
         mem_mb=2000,
+    benchmark:
+        "results/benchmarks/tracklets/{tset}.tsv"
     log:
         "results/logs/tracklets/{tset}.log",
     shell:
-        "python -m msdoas tracklets --set {wildcards.tset} --crops {input.crops}"
+        "python -m msdoas tracklets --threads {threads} --set {wildcards.tset} --crops {input.crops}"
         " --split {input.split} --settings {params.settings:q} --seed {params.seed}"
         " --out {output} 2> {log}"
 
@@ -35,10 +38,13 @@ rule tracklet_summary:
     output:
         "results/tracklets/summary.csv",
     params:
+        code=code_version("tracklet-summary"),
         settings=json.dumps(config["tracklets"], sort_keys=True),
     threads: 1
     resources:
         mem_mb=2000,
+    benchmark:
+        "results/benchmarks/tracklets/summary.tsv"
     log:
         "results/logs/tracklets/summary.log",
     shell:

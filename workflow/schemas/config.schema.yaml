@@ -172,7 +172,7 @@ properties:
         items: {type: number, minimum: 0, maximum: 1}
       augment: {description: Random flips and photometric jitter in training., type: boolean}
       val_pairs: {description: Balanced val pairs scored each epoch., type: integer, minimum: 2}
-      bf16: {description: "Feature extraction in bf16: auto (where the CPU/GPU has it natively), true, false.", enum: [auto, true, false]}
+      bf16: {description: "bf16 autocast for training and feature extraction: auto (where the CPU/GPU has it natively), true, false; weights, FC head and loss stay fp32.", enum: [auto, true, false]}
       inference_batch: {description: Crops per inference batch., type: integer, minimum: 1, maximum: 65536}
   tracklets:
     description: The feature-tracklet sets of formulations I-V.
@@ -200,7 +200,7 @@ properties:
     type: object
     additionalProperties: false
     required: [hidden, contrast, contrast_hidden, epochs, batch_size, lr, weight_decay]
-    properties:
+    properties: &head_properties
       hidden: {description: LSTM hidden size (the agent feature F(a))., type: integer, minimum: 1, maximum: 4096}
       contrast: {description: "interaction (default) or concat (the literal, separable layer).", enum: [interaction, concat]}
       contrast_hidden: {description: Hidden units of the interaction contrast layer., type: integer, minimum: 1, maximum: 4096}
@@ -208,6 +208,17 @@ properties:
       batch_size: {description: Tracklets per mini-batch., type: integer, minimum: 1, maximum: 65536}
       lr: {description: Adagrad learning rate., type: number, exclusiveMinimum: 0, maximum: 10}
       weight_decay: {description: L2 weight decay (paper 5e-4)., type: number, minimum: 0, maximum: 1}
+      bf16: {description: "bf16 autocast of the forward pass in training: auto (where the CPU has it natively), true, false; weights, optimiser and loss stay fp32.", enum: [auto, true, false]}
+      per_set:
+        description: "Settings of single heads that differ from the ones above, e.g. {TR3: {lr: 0.1}}; changing one reruns only that head, its evaluations, the tables (and tracking if it is tracker.head)."
+        type: object
+        additionalProperties: false
+        patternProperties:
+          "^TR[1-5]$":
+            description: Overrides for the head trained on this TR set.
+            type: object
+            additionalProperties: false
+            properties: *head_properties
   evaluation:
     type: object
     additionalProperties: false
@@ -254,4 +265,5 @@ properties:
       min_hits: {description: Consecutive matches before a track is reported., type: integer, minimum: 1}
       max_age: {description: Frames a lost track is kept., type: integer, minimum: 0}
       gating: {description: Kalman chi-square gating of first-stage pairs., type: boolean}
+      bf16: {description: "The MS-DoAS head's LSTM over all tracks in bf16: auto (where the CPU has it natively), true, false.", enum: [auto, true, false]}
       overlay_frames: {description: Frames of the overlay video., type: integer, minimum: 1}

@@ -1,0 +1,134 @@
+"""Tracker association speed, and end to end with detection embedding, measured in one run.
+
+    python bench/tracker.py [--people 25] [--frames 400] [--threads 2] [--out FILE.json]
+
+Association: a synthetic scene of ``--people`` walkers (each a detection per frame, with
+jitter, a few misses and false alarms) and random unit 1000-d features drawn per identity;
+the default-size MS-DoAS head (random weights: speed does not depend on them). Frames/s of
+``Tracker.update`` (everything but embedding) for each variant.
+
+End to end: the detections of the first ``--frames`` frames of a 640x480 synthetic sequence
+rendered here, cut from the decoded frames, embedded with the default-size net, then tracked.
+Not a test: it asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from msdoas.config import load_config
+from msdoas.crops import crops_by_frame
+from msdoas.embedding import TrainSettings, VGG11Embedding, embed, use_bf16
+from msdoas.head import HeadSettings, MSDoASHead
+from msdoas.tracker import Tracker, TrackerSettings, track_sequence
+
+
+def synthetic_detections(people: int, frames: int, seed: int = 0
+                         ) -> tuple[pd.DataFrame, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    start = rng.uniform([0, 100], [1800, 700], size=(people, 2))
+    velocity = rng.normal(0, 2.0, size=(people, 2))
+    height = rng.uniform(80, 250, size=people)
+    identity_features = rng.normal(size=(people, 1000)).astype(np.float32)
+    identity_features /= np.linalg.norm(identity_features, axis=1, keepdims=True)
+    rows, features = [], []
+    for frame in range(1, frames + 1):
+        for person in range(people):
+            if rng.random() < 0.05:
+                continue  # a miss
+            cx, cy = start[person] + velocity[person] * frame + rng.normal(0, 1.5, 2)
+            h = height[person] * (1 + rng.normal(0, 0.02))
+            rows.append((frame, cx - 0.2 * h, cy - h / 2, 0.4 * h, h, rng.uniform(0.5, 1.0)))
+            noisy = identity_features[person] + rng.normal(0, 0.3 / 32, 1000)
+            features.append(noisy / np.linalg.norm(noisy))
+    det = pd.DataFrame(rows, columns=["frame", "x", "y", "w", "h", "score"])
+    return det, np.asarray(features, np.float32)
+
+
+def association_fps(variant: str, det: pd.DataFrame, features: np.ndarray, frames: int,
+                    head: MSDoASHead, memory: int, settings: TrackerSettings,
+                    repeats: int = 3) -> float:
+    warm = det[det["frame"] <= 60]  # one-time costs (oneDNN kernels per shape) first
+    track_sequence(Tracker(settings, variant, head if variant == "msdoas" else None,
+                           memory=memory), warm, None if variant == "motion"
+                   else features[:len(warm)], 60)
+    best = float("inf")
+    for _ in range(repeats):  # the best of a few: this machine is shared and noisy
+        tracker = Tracker(settings, variant, head if variant == "msdoas" else None,
+                          memory=memory)
+        start = time.perf_counter()
+        track_sequence(tracker, det, None if variant == "motion" else features, frames)
+        best = min(best, time.perf_counter() - start)
+    return frames / best
+
+
+def end_to_end_fps(frames: int, seed: int, settings: TrackerSettings, head: MSDoASHead,
+                   memory: int, embedding: TrainSettings) -> dict[str, float]:
+    from msdoas import mot
+    from msdoas.synth import SynthSettings, generate_sequence, plan_sequences
+    config = load_config()
+    synth = SynthSettings.from_config({**config["synth"], "frames": [frames, frames],
+                                       "train_sequences": 3, "test_sequences": 0})
+    plan = plan_sequences(synth, seed)[2]  # the third of a split is the small 640x480 one
+    with tempfile.TemporaryDirectory() as root:
+        generate_sequence(plan, synth, seed, root)
+        path = next(Path(root).rglob("*-FRCNN"))
+        seq = mot.load_sequence(path)
+        det = seq.read_det()
+        det = det[det["score"] >= settings.low_score].reset_index(drop=True)
+        model = VGG11Embedding(embedding.arch).eval()
+        device = torch.device("cpu")
+        start = time.perf_counter()
+        pixels = crops_by_frame(seq, det["frame"].to_numpy(),
+                                det[["x", "y", "w", "h"]].to_numpy(np.float64))
+        cut = time.perf_counter()
+        features = embed(model, pixels, device, bf16=use_bf16("auto", device))
+        embedded = time.perf_counter()
+        tracker = Tracker(settings, "msdoas", head, memory=memory)
+        track_sequence(tracker, det, features, seq.info.seq_length)
+        done = time.perf_counter()
+    n = seq.info.seq_length
+    return {"image_size": [plan.width, plan.height], "frames": n,
+            "detections_per_frame": len(det) / n, "decode_and_cut_fps": n / (cut - start),
+            "embed_fps": n / (embedded - cut), "association_fps": n / (done - embedded),
+            "end_to_end_fps": n / (done - start)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--people", type=int, default=25)
+    parser.add_argument("--frames", type=int, default=400)
+    parser.add_argument("--e2e-frames", type=int, default=150)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (the tracking rule runs with 1)")
+    parser.add_argument("--out", help="also write the figures as JSON here")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    config = load_config()
+    settings = TrackerSettings.from_config(config["tracker"])
+    memory = config["tracklets"]["T"]
+    head = MSDoASHead(HeadSettings.from_config(config["head"]).arch()).eval()
+    det, features = synthetic_detections(args.people, args.frames)
+    report = {"threads": args.threads, "people": args.people,
+              "detections_per_frame": len(det) / args.frames, "association_fps": {}}
+    for variant in ("msdoas", "ssdoas", "motion"):
+        report["association_fps"][variant] = association_fps(variant, det, features,
+                                                             args.frames, head, memory, settings)
+    report["end_to_end"] = end_to_end_fps(args.e2e_frames, 5, settings, head, memory,
+                                          TrainSettings.from_config(config["embedding"]))
+    print(json.dumps(report, indent=2))
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,28 @@
+"""The single-shot DoAS (degree of appearance similarity) of two embeddings, in NumPy.
+
+Kept apart from :mod:`msdoas.embedding` so the trackers and evaluations that only compare
+stored features do not import torch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def single_shot_doas(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Single-shot DoAS (paper Sec. 6.2): 1 - tanh(||a - b||^2 / 2), in (0, 1], 1 = identical.
+
+    Broadcasts over leading axes (features on the last axis); it is the complement of the
+    N2M-normalised distance, so the loss margins read as similarities 0.7 and 0.3.
+    """
+    d = np.square(np.asarray(a, np.float32) - np.asarray(b, np.float32)).sum(axis=-1)
+    return 1.0 - np.tanh(d / 2.0)
+
+
+def single_shot_doas_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(A, N) single-shot DoAS of every row of ``a`` against every row of ``b``, by one
+    matrix product (||a||^2 + ||b||^2 - 2 a.b) instead of an (A, N, D) difference."""
+    a = np.asarray(a, np.float32)
+    b = np.asarray(b, np.float32)
+    d = np.square(a).sum(1)[:, None] + np.square(b).sum(1)[None, :] - 2.0 * (a @ b.T)
+    return 1.0 - np.tanh(np.maximum(d, 0.0) / 2.0)
