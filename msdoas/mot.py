@@ -32,6 +32,8 @@ from msdoas.errors import MotFormatError
 GT_COLUMNS = ["frame", "id", "x", "y", "w", "h", "consider", "class", "visibility"]
 DET_COLUMNS = ["frame", "x", "y", "w", "h", "score"]
 RESULT_COLUMNS = ["frame", "id", "x", "y", "w", "h", "score"]
+INT32_MAX = 2**31 - 1  # frames and ids are stored as int32, classes as int16
+INT16_MAX = 2**15 - 1
 
 #: MOT17 classes (gt column 8).
 PEDESTRIAN = 1
@@ -61,11 +63,16 @@ class SeqInfo:
     im_ext: str
 
 
-def _line_of_key(text: str, key: str) -> int | None:
+def _line_of_key(text: str, key: str, section: str = "Sequence") -> int | None:
+    """Line of ``key`` inside ``[section]`` (the last one, as configparser keeps it)."""
+    found, inside = None, False
     for number, line in enumerate(text.splitlines(), start=1):
-        if line.split("=", 1)[0].strip().lower() == key.lower():
-            return number
-    return None
+        stripped = line.strip().lstrip("\ufeff")
+        if stripped.startswith("[") and stripped.endswith("]"):
+            inside = stripped[1:-1].strip() == section
+        elif inside and stripped.split("=", 1)[0].strip().lower() == key.lower():
+            found = number
+    return found
 
 
 def read_seqinfo(path: str | Path) -> SeqInfo:
@@ -91,10 +98,18 @@ def read_seqinfo(path: str | Path) -> SeqInfo:
     def number(key: str, kind: type, minimum: float) -> float:
         raw = section[key.lower()]
         try:
-            value = float(raw)
+            # Integers exactly (float() would round 2**53 + 1), "25.0" as well.
+            value = int(raw) if kind is int and raw.lstrip("+-").isdigit() else float(raw)
         except ValueError:
             value = float("nan")
-        if not np.isfinite(value) or value < minimum or (kind is int and value != int(value)):
+        if kind is int and isinstance(value, int):
+            if value < minimum or value > INT32_MAX:
+                what = f"a positive integer up to {INT32_MAX}"
+                raise MotFormatError(path, _line_of_key(text, key), f"{key}={raw!r} is not "
+                                     f"{what}", f"set {key} to {what}")
+            return value
+        if not np.isfinite(value) or value < minimum or (kind is int and (
+                value != int(value) or value > INT32_MAX)):
             what = "a positive integer" if kind is int else "a positive number"
             raise MotFormatError(path, _line_of_key(text, key), f"{key}={raw!r} is not {what}",
                                  f"set {key} to {what}")
@@ -215,6 +230,8 @@ def _check_common(path: Path, values: np.ndarray, lines: np.ndarray, frame_col: 
                 "write whole frame numbers", frames)
     _fail_first(frames < 1, lines, path, "frame is below 1",
                 "number frames from 1 as MOTChallenge does", frames)
+    _fail_first(frames > INT32_MAX, lines, path, f"frame is above {INT32_MAX}",
+                "write the frame number of the sequence", frames)
     if seq_length is not None:
         _fail_first(frames > seq_length, lines, path,
                     f"frame is beyond seqLength={seq_length}",
@@ -231,11 +248,13 @@ def _check_common(path: Path, values: np.ndarray, lines: np.ndarray, frame_col: 
 
 
 def _check_integer(path: Path, column: np.ndarray, lines: np.ndarray, name: str,
-                   minimum: float) -> None:
+                   minimum: float, maximum: int = INT32_MAX) -> None:
     _fail_first(column != np.round(column), lines, path, f"{name} is not an integer",
                 f"write whole numbers for {name}", column)
     _fail_first(column < minimum, lines, path, f"{name} is below {minimum:g}",
                 f"write {name} >= {minimum:g}", column)
+    _fail_first(column > maximum, lines, path, f"{name} is above {maximum}",
+                f"write {name} <= {maximum}", column)
 
 
 def _check_unique(path: Path, frames: np.ndarray, ids: np.ndarray, lines: np.ndarray) -> None:
@@ -262,7 +281,7 @@ def read_gt(path: str | Path, seq_length: int | None = None,
                                   np.ones(len(values))])
     _check_common(path, values, lines, 0, slice(2, 6), seq_length, image_size)
     _check_integer(path, values[:, 1], lines, "id", 1)
-    _check_integer(path, values[:, 7], lines, "class", 1)
+    _check_integer(path, values[:, 7], lines, "class", 1, INT16_MAX)
     consider = values[:, 6]
     _fail_first((consider != 0) & (consider != 1), lines, path, "consider flag is not 0 or 1",
                 "write 1 (evaluate) or 0 (ignore) in column 7", consider)

@@ -297,7 +297,16 @@ class Tracker:
         s = self.settings
         boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
         scores = np.asarray(scores, np.float64).reshape(-1)
+        bad = ~(np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
+                & np.isfinite(scores))
+        if bad.any() or len(scores) != len(boxes):
+            raise ValueError(f"detection {int(np.argmax(bad))} of this frame has a box "
+                             f"{boxes[np.argmax(bad)].tolist()} / score that is not finite or "
+                             "not positive in size (or boxes and scores differ in length); "
+                             "mot.read_det rejects such lines with their file and line")
         appearance = self.variant != "motion" and features is not None
+        if appearance and features.shape[0] != len(boxes):
+            raise ValueError(f"{len(boxes)} boxes but {features.shape[0]} features")
         if not appearance:
             features = np.zeros((len(boxes), 0), np.float32)
         features = np.ascontiguousarray(features, np.float32)

@@ -145,6 +145,23 @@ def build_index(crops: pd.DataFrame, split_table: pd.DataFrame, split: str) -> C
                      rank=rank, stride=stride, dense=dense)
 
 
+def _random_subsets(rng: np.random.Generator, slots: int, counts: np.ndarray) -> np.ndarray:
+    """(len(counts), slots) mask with ``counts[i]`` distinct uniformly chosen slots per row.
+
+    Draws one slot at a time and redraws collisions: for the few slots chosen here (S, N) it
+    is several times cheaper than ranking a random matrix row by row.
+    """
+    mask = np.zeros((len(counts), slots), bool)
+    for j in range(int(counts.max()) if len(counts) else 0):
+        rows = np.flatnonzero(counts > j)
+        while len(rows):
+            pick = rng.integers(slots, size=len(rows))
+            free = ~mask[rows, pick]
+            mask[rows[free], pick[free]] = True
+            rows = rows[~free]
+    return mask
+
+
 def _diffs(count: int, length: int, formulation: int, positive: bool,
            settings: TrackletSettings, rng: np.random.Generator) -> np.ndarray:
     """Frame differences between consecutive elements of the agent's run (count x length-1).
@@ -157,9 +174,7 @@ def _diffs(count: int, length: int, formulation: int, positive: bool,
     elif formulation in (3, 5):
         slots = length - 1
         steps = rng.integers(1, min(settings.S, slots) + 1, size=count)
-        # A uniform subset of `steps` slots: a random permutation's values below `steps`.
-        permutation = np.argsort(rng.random((count, slots), dtype=np.float32), axis=1)
-        chosen = permutation < steps[:, None]
+        chosen = _random_subsets(rng, slots, steps)
         diffs[chosen] = rng.integers(2, settings.F + 1, size=int(chosen.sum()), dtype=np.int32)
     return diffs
 
@@ -279,8 +294,7 @@ def generate(index: CropIndex, formulation: int, size: int, settings: TrackletSe
     intruder_mask = np.zeros(positions.shape, bool)
     if formulation in (4, 5):
         count = rng.integers(1, settings.N + 1, size=size)
-        ranks = np.argsort(rng.random((size, T)), axis=1)
-        intruder_mask[:, 1:] = ranks < count[:, None]
+        intruder_mask[:, 1:] = _random_subsets(rng, T, count)
         rows, cols = np.nonzero(intruder_mask)
         avoid = agent[rows]
         replacement = _other_identity(index, avoid, rng)

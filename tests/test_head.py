@@ -169,6 +169,16 @@ def test_head_files_round_trip_and_refuse_a_mismatch(tmp_path):
         from msdoas.embedding import EmbeddingArch, VGG11Embedding, save_model
         save_model(tmp_path / "e.pt", VGG11Embedding(EmbeddingArch(0.0625, 16, True)))
         load_head(tmp_path / "e.pt")
+    # A file whose weights do not fit the architecture it declares (a wrong width).
+    payload = torch.load(tmp_path / "h.pt", weights_only=True)
+    payload["arch"]["hidden"] = 16
+    torch.save(payload, tmp_path / "tampered.pt")
+    with pytest.raises(ModelFileError, match=r"(?s)tampered.pt: weights do not fit .*hidden=16"
+                                             r".*size mismatch for project.weight"):
+        load_head(tmp_path / "tampered.pt")
+    (tmp_path / "truncated.pt").write_bytes((tmp_path / "h.pt").read_bytes()[:200])
+    with pytest.raises(ModelFileError, match="truncated.pt"):
+        load_head(tmp_path / "truncated.pt")
 
 
 def test_feature_bank_resolves_rows_per_sequence():

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import copy
 import os
+import subprocess
+import sys
 
 import motmetrics
 import numpy as np
@@ -256,3 +258,86 @@ def test_batched_kalman_steps_equal_one_track_at_a_time():
         gain = pred[1][:, :4] @ np.linalg.inv(s)
         np.testing.assert_allclose(upd[0], pred[0] + gain @ (measurements[k] - projected),
                                    rtol=1e-8)
+
+
+# ------------------------------------------------------------------ bad tracking inputs
+
+
+def _sequence(root, name: str, frames: int, det_lines: list[str], images: bool = True):
+    """A tiny MOTChallenge folder: grey 64x48 frames and the given det.txt lines."""
+    import cv2
+    folder = root / name
+    (folder / "det").mkdir(parents=True)
+    (folder / "img1").mkdir()
+    mot.write_seqinfo(folder / "seqinfo.ini", mot.SeqInfo(name, "img1", 25, frames, 64, 48,
+                                                          ".jpg"))
+    (folder / "det" / "det.txt").write_text("".join(line + "\n" for line in det_lines))
+    if images:
+        for frame in range(1, frames + 1):
+            cv2.imwrite(str(folder / "img1" / f"{frame:06d}.jpg"),
+                        np.full((48, 64, 3), 40 * frame % 255, np.uint8))
+    return folder
+
+
+def _run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "msdoas", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+SETTINGS = '{"detector_scores": {"default": [0.1, 0.5]}, "min_hits": 1}'
+
+
+def test_tracking_handles_empty_frames_outside_boxes_and_one_frame(tmp_path):
+    # Frame 2 has no detections; a box reaches past the right edge; another starts left of it.
+    lines = ["1,-1,10,10,12,20,0.9", "1,-1,58,20,12,20,0.9", "3,-1,11,10,12,20,0.9",
+             "3,-1,-5,5,12,20,0.8"]
+    folder = _sequence(tmp_path, "EDGE", 3, lines)
+    out = tmp_path / "edge.txt"
+    done = _run_cli("track", "--variant", "motion", "--sequence-dir", str(folder),
+                    "--settings", SETTINGS, "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    results = mot.read_results(out)
+    assert sorted(results["frame"].unique()) == [1, 3]  # nothing invented in frame 2
+    assert results[results["frame"] == 1]["id"].nunique() == 2
+    single = _sequence(tmp_path, "ONE", 1, ["1,-1,10,10,12,20,0.9"])
+    out = tmp_path / "one.txt"
+    done = _run_cli("track", "--variant", "motion", "--sequence-dir", str(single),
+                    "--settings", SETTINGS, "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    assert len(mot.read_results(out)) == 1
+
+
+@pytest.mark.parametrize("line, problem", [
+    ("2,-1,nan,10,12,20,0.9", "replace NaN/inf with a finite number"),
+    ("2,-1,10,10,inf,20,0.9", "replace NaN/inf with a finite number"),
+    ("2,-1,10,10,0,20,0.9", "box width w <= 0"),
+    ("2,-1,500,400,12,20,0.9", "entirely outside the 64x48 image"),
+])
+def test_tracking_refuses_bad_detections_naming_the_line(tmp_path, line, problem):
+    folder = _sequence(tmp_path, "BAD", 3, ["1,-1,10,10,12,20,0.9", line])
+    done = _run_cli("track", "--variant", "motion", "--sequence-dir", str(folder),
+                    "--settings", SETTINGS, "--out", str(tmp_path / "bad.txt"))
+    assert done.returncode != 0
+    assert f"{folder / 'det' / 'det.txt'}:2" in done.stderr and problem in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "bad.txt").exists()
+
+
+def test_appearance_tracking_stops_on_a_missing_image(tmp_path):
+    from msdoas.embedding import EmbeddingArch, VGG11Embedding, save_model
+    folder = _sequence(tmp_path, "NOIMG", 3, ["1,-1,10,10,12,20,0.9", "3,-1,11,10,12,20,0.9"])
+    (folder / "img1" / "000003.jpg").unlink()
+    save_model(tmp_path / "model.pt", VGG11Embedding(EmbeddingArch(0.0625, 16, True)))
+    settings = '{"width": 0.0625, "fc": 16, "batch_norm": true, "bf16": false}'
+    done = _run_cli("embed-detections", "--model", str(tmp_path / "model.pt"),
+                    "--sequence-dirs", str(folder), "--settings", settings,
+                    "--out", str(tmp_path / "d.parquet"))
+    assert done.returncode != 0
+    assert "000003.jpg: frame image missing or unreadable" in done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "d.parquet").exists()
+
+
+def test_tracker_update_refuses_non_finite_boxes():
+    tracker = Tracker(TrackerSettings(), "motion")
+    with pytest.raises(ValueError, match="not finite or not positive"):
+        tracker.update(np.array([[1.0, 2.0, np.nan, 4.0]]), np.array([0.9]))

@@ -170,3 +170,14 @@ def test_mode_takes_the_majority_fast_and_breaks_ties_by_the_smallest_code():
     # No majority in the second row: the general path, ties to the smallest code.
     mixed = np.array([[5, 2, 5, 5, 9, 5], [3, 3, 8, 8, 1, 2]])
     np.testing.assert_array_equal(_mode(mixed), [5, 3])
+
+
+def test_random_subsets_choose_exactly_the_asked_number_of_distinct_slots():
+    from msdoas.tracklets import _random_subsets
+    rng = np.random.default_rng(0)
+    counts = rng.integers(1, 5, size=20000)
+    mask = _random_subsets(rng, 15, counts)
+    np.testing.assert_array_equal(mask.sum(axis=1), counts)
+    # Every slot is about equally likely (uniform subsets): within 5% of the mean.
+    per_slot = mask.sum(axis=0)
+    assert np.abs(per_slot / per_slot.mean() - 1).max() < 0.05
