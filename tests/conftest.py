@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import hashlib
 import subprocess
 import sys
 from pathlib import Path
@@ -34,9 +35,10 @@ def small_synth(tmp_path_factory: pytest.TempPathFactory):
 
 
 def run_snakemake(workdir: Path, *args: str, check: bool = True,
-                  env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+                  env: dict[str, str] | None = None,
+                  snakefile: Path = PROJECT / "Snakefile") -> subprocess.CompletedProcess:
     """``snakemake -s <project>/Snakefile --directory workdir --cores 2 ...``."""
-    command = [sys.executable, "-m", "snakemake", "-s", str(PROJECT / "Snakefile"),
+    command = [sys.executable, "-m", "snakemake", "-s", str(snakefile),
                "--directory", str(workdir), "--cores", "2", *args]
     result = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
     if check and result.returncode != 0:
@@ -51,3 +53,35 @@ def small_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     workdir = tmp_path_factory.mktemp("small-run")
     run_snakemake(workdir, "all", "--configfile", str(SMALL_CONFIG))
     return workdir
+
+
+#: Artifacts compared by content hash. Left out: logs and benchmark records (times),
+#: training histories' ``seconds`` column (compared without it below), and the figures
+#: (PNG/MP4 encoders may stamp metadata).
+COMPARED_SUFFIXES = {".parquet", ".txt", ".csv", ".md", ".ini"}
+SKIPPED_PARTS = {"logs", "benchmarks", "figures", "preview"}
+TIMED_TABLES = {"training.csv", "benchmarks.csv", "benchmarks.md"}
+
+
+def content_hashes(results: Path) -> dict[str, str]:
+    hashes = {}
+    for path in sorted(results.rglob("*")):
+        relative = path.relative_to(results)
+        if not path.is_file() or SKIPPED_PARTS & set(relative.parts):
+            continue
+        if path.suffix == ".pt":
+            import torch
+            state = torch.load(path, map_location="cpu", weights_only=True)
+            digest = hashlib.sha256(repr(sorted(state.get("arch", {}).items())).encode())
+            for name, tensor in sorted(state["state_dict"].items()):
+                digest.update(name.encode())
+                digest.update(tensor.numpy().tobytes())
+            hashes[str(relative)] = digest.hexdigest()
+        elif path.suffix in COMPARED_SUFFIXES and path.name not in TIMED_TABLES:
+            if path.parent.name == "heads" and path.suffix == ".csv":  # per-epoch seconds
+                import pandas as pd
+                table = pd.read_csv(path).drop(columns=["seconds"])
+                hashes[str(relative)] = hashlib.sha256(table.to_csv().encode()).hexdigest()
+            else:
+                hashes[str(relative)] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return hashes

@@ -19,7 +19,7 @@ from msdoas.embedding import (CropSet, EmbeddingArch, TrainSettings,
                               write_features)
 from msdoas.doas import single_shot_doas_matrix
 from msdoas.evaluation import max_accuracy
-from msdoas.modelio import ModelFileError
+from msdoas.modelio import ModelFileError, use_bf16
 
 TABLE_1 = [  # (layer, output rows x cols x filters) from the paper, as (C, H, W) here
     ("Conv-1-1", (64, 128, 64)), ("Pool-1", (64, 64, 32)), ("Conv-2-1", (128, 64, 32)),
@@ -125,7 +125,9 @@ def test_short_training_lowers_the_loss_and_beats_chance(tiny_sets, tiny_model):
                                      "val_threshold", "seconds"]
     assert history["train_loss"].iloc[-1] < history["train_loss"].iloc[0]
     first, second, same = fixed_val_pairs(val, 400, 16, seed=0)
-    trained = pair_scores(model, val, (first, second), torch.device("cpu"))
+    # Scored as the training's model selection scores them (bf16 where native).
+    bf16 = use_bf16(TINY.bf16, torch.device("cpu"))
+    trained = pair_scores(model, val, (first, second), torch.device("cpu"), bf16=bf16)
     untrained = pair_scores(VGG11Embedding(TINY.arch), val, (first, second),
                             torch.device("cpu"))
     trained_accuracy, _ = max_accuracy(trained, same)

@@ -8,7 +8,6 @@ must equal, byte for byte, what an uninterrupted run produced.
 from __future__ import annotations
 
 import ast
-import hashlib
 import os
 import signal
 import subprocess
@@ -16,41 +15,9 @@ import sys
 import time
 from pathlib import Path
 
-import pandas as pd
 import pytest
-import torch
 
-from conftest import PROJECT, SMALL_CONFIG, run_snakemake
-
-#: Artifacts compared by content hash. Left out: logs and benchmark records (times),
-#: training histories' ``seconds`` column (compared without it below), and the figures
-#: (PNG/MP4 encoders may stamp metadata).
-COMPARED_SUFFIXES = {".parquet", ".txt", ".csv", ".md", ".ini"}
-SKIPPED_PARTS = {"logs", "benchmarks", "figures", "preview"}
-TIMED_TABLES = {"training.csv", "benchmarks.csv", "benchmarks.md"}
-
-
-def content_hashes(results: Path) -> dict[str, str]:
-    hashes = {}
-    for path in sorted(results.rglob("*")):
-        relative = path.relative_to(results)
-        if not path.is_file() or SKIPPED_PARTS & set(relative.parts):
-            continue
-        if path.suffix == ".pt":
-            state = torch.load(path, map_location="cpu", weights_only=True)
-            digest = hashlib.sha256(repr(sorted(state.get("arch", {}).items())).encode())
-            for name, tensor in sorted(state["state_dict"].items()):
-                digest.update(name.encode())
-                digest.update(tensor.numpy().tobytes())
-            hashes[str(relative)] = digest.hexdigest()
-        elif path.suffix in COMPARED_SUFFIXES and path.name not in TIMED_TABLES:
-            if path.parent.name == "heads" and path.suffix == ".csv":  # per-epoch seconds
-                table = pd.read_csv(path).drop(columns=["seconds"])
-                hashes[str(relative)] = hashlib.sha256(table.to_csv().encode()).hexdigest()
-            else:
-                hashes[str(relative)] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return hashes
-
+from conftest import PROJECT, SMALL_CONFIG, content_hashes, run_snakemake
 
 def _training_process(workdir: Path) -> int | None:
     """PID of the embedding-training job of the run in ``workdir``, if it is running."""
@@ -93,7 +60,9 @@ def test_a_crash_mid_training_resumes_to_the_same_artifacts(small_run, tmp_path)
     assert not model.exists(), "a killed training left a model file that looks complete"
     leftovers = [p.name for p in model.parent.glob("*")] if model.parent.exists() else []
     assert all(name.startswith(".") for name in leftovers), leftovers
-    # Resume: Snakemake sees the unfinished job and reruns it; nothing else is needed.
+    # Resume as after a crash: release the lock the killed run left, rerun what it left
+    # unfinished.
+    run_snakemake(tmp_path, "--unlock", *config)
     resumed = run_snakemake(tmp_path, "all", *config, "--rerun-incomplete")
     assert "train_embedding" in resumed.stdout + resumed.stderr
     first, second = content_hashes(small_run / "results"), content_hashes(tmp_path / "results")
@@ -109,7 +78,8 @@ WRITERS = {"to_csv", "to_parquet", "write_table", "save", "write_text", "write_b
 
 def test_every_artifact_write_goes_through_an_atomic_temporary_file():
     """No module writes a final path directly: each writer call targets the temporary path
-    that ``msdoas.atomic.atomic_path`` yields (named ``tmp``), or an atomic helper."""
+    that ``msdoas.atomic.atomic_path`` yields (named ``tmp``), a staging folder renamed into
+    place when complete (``staging``), or an in-memory buffer handed to an atomic helper."""
     offenders = []
     for path in sorted((PROJECT / "msdoas").rglob("*.py")):
         if path.name == "atomic.py":
@@ -121,7 +91,7 @@ def test_every_artifact_write_goes_through_an_atomic_temporary_file():
                 continue
             names = {n.id for arg in [*node.args, *(k.value for k in node.keywords)]
                      for n in ast.walk(arg) if isinstance(n, ast.Name)}
-            target_is_tmp = any("tmp" in n or "staging" in n for n in names)
+            target_is_tmp = any(m in n for n in names for m in ("tmp", "staging", "buffer"))
             writes_to_self = node.func.attr in {"write_text", "write_bytes"} and any(
                 "tmp" in n or "staging" in n for n in {x.id for x in ast.walk(node.func.value)
                                                        if isinstance(x, ast.Name)})

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import pandas as pd
@@ -37,7 +37,8 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
                       "train_embedding": 1, "embed_features": 14, "tracklets": 15,
                       "tracklet_summary": 1, "train_head": 5, "train_literal_head": 1,
                       "evaluate_head": 30, "evaluate_single_shot": 5, "tables": 1,
-                      "roc_figures": 1, "track": 63, "mot_metrics": 3, "mot_comparison": 1,
+                      "roc_figures": 1, "embed_detections": 7, "track": 63, "mot_metrics": 3,
+                      "mot_comparison": 1,
                       "tracking_overlay": 1, "benchmark_table": 1,
                       "all": 1}, out.stdout[-2000:]
 
@@ -114,8 +115,8 @@ def test_small_run_then_incremental_rebuilds(small_run):
     tracklets = {"tracklets": 15, "tracklet_summary": 1}
     # Crops feed everything learnt, and the appearance trackers, not the motion tracker.
     from_crops = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
-                  **tracklets, **heads, "evaluate_single_shot": 5, "track": 6,
-                  "mot_metrics": 2, **tracking}
+                  **tracklets, **heads, "evaluate_single_shot": 5, "embed_detections": 1,
+                  "track": 6, "mot_metrics": 2, **tracking}
     assert dry_run_with("preview", "frames", 3) == {"preview": 1, "benchmark_table": 1,
                                                     "all": 1}
     assert dry_run_with("synth", "noise_sigma", 2.0) == {
@@ -123,13 +124,12 @@ def test_small_run_then_incremental_rebuilds(small_run):
     assert dry_run_with("crops", "min_visibility", 0.5) == from_crops
     # A new embedding reruns features, heads, evaluations and the appearance trackers, but
     # not the tracklet sets (they index crops) nor the motion-only tracker.
-    from_embedding = {"embed_features": 3, **heads, "evaluate_single_shot": 5, "track": 6,
-                      "mot_metrics": 2, **tracking}
+    from_embedding = {"embed_features": 3, **heads, "evaluate_single_shot": 5,
+                      "embed_detections": 1, "track": 6, "mot_metrics": 2, **tracking}
     assert dry_run_with("embedding", "epochs", 2) == {"train_embedding": 1, **from_embedding}
-    # An inference-only setting rebuilds the features (and what learns from them) but not
-    # the model, so the single-shot tracker, which embeds detections itself, stays.
-    assert dry_run_with("embedding", "inference_batch", 64) == {
-        **from_embedding, "track": 3, "mot_metrics": 1}
+    # An inference-only setting rebuilds the crop and detection features (and what learns
+    # from them) but not the model.
+    assert dry_run_with("embedding", "inference_batch", 64) == from_embedding
     from_heads = {**heads, "track": 3, "mot_metrics": 1, **tracking}
     assert dry_run_with("tracklets", "N", 2) == {**tracklets, **from_heads,
                                                  "evaluate_single_shot": 5}
@@ -145,16 +145,19 @@ def test_small_run_then_incremental_rebuilds(small_run):
     # A tracker setting reruns only tracking and its metrics.
     assert dry_run_with("tracker", "max_age", 10) == {"track": 9, "mot_metrics": 3,
                                                       **tracking}
-    # Edits of the code: a copy of the package with one module changed, found first on
-    # PYTHONPATH, reruns what runs that module (comments alone rerun nothing).
+    # Edits of the code: a copy of the project with one module changed (Snakemake imports
+    # the package beside the Snakefile) reruns what runs that module; a comment, nothing.
     def dry_run_with_edited(module: str, addition: str) -> dict[str, int]:
-        package = tmp_path / f"edited-{module}" / "msdoas"
-        shutil.copytree(PROJECT / "msdoas", package,
-                        ignore=shutil.ignore_patterns("__pycache__"))
-        with open(package / f"{module}.py", "a") as handle:
+        project = Path(tempfile.mkdtemp(prefix=f"edited-{module}-", dir=tmp_path))
+        for part in ("Snakefile", "config.yaml"):
+            shutil.copy(PROJECT / part, project / part)
+        for part in ("workflow", "msdoas"):
+            shutil.copytree(PROJECT / part, project / part,
+                            ignore=shutil.ignore_patterns("__pycache__"))
+        with open(project / "msdoas" / f"{module}.py", "a") as handle:
             handle.write(addition)
-        env = {**os.environ, "PYTHONPATH": str(package.parent)}
-        out = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG), env=env)
+        out = run_snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG),
+                            snakefile=project / "Snakefile")
         return job_counts(out.stdout)
 
     assert dry_run_with_edited("tracker", "\n# a comment\n") == {}

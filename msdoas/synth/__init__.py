@@ -139,9 +139,10 @@ class SequenceStats:
 
 
 def _render(plan: SequencePlan, settings: SynthSettings, seed: int, camera: Camera,
-            entities: list[Entity], image_dir: Path, progress: bool
+            entities: list[Entity], staging_images: Path, progress: bool
             ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Render every frame to ``image_dir``; return gt rows and the detector object table."""
+    """Render every frame into ``staging_images`` (a folder renamed into place only when the
+    whole sequence is written); return gt rows and the detector object table."""
     rng = _sequence_rng(seed, plan.index, 2)
     width, height = plan.width, plan.height
     pan_max = int(np.ceil(camera.pan_px.max())) + 2
@@ -201,7 +202,7 @@ def _render(plan: SequencePlan, settings: SynthSettings, seed: int, camera: Came
         ok, encoded = cv2.imencode(".jpg", frame, params)
         if not ok:  # pragma: no cover - OpenCV failure
             raise RuntimeError(f"JPEG encoding failed for frame {frame_number}")
-        (image_dir / f"{frame_number:06d}.jpg").write_bytes(encoded.tobytes())
+        (staging_images / f"{frame_number:06d}.jpg").write_bytes(encoded.tobytes())
     gt = pd.DataFrame(gt_rows, columns=mot.GT_COLUMNS)
     objects = pd.DataFrame(object_rows, columns=[
         "frame", "id", "left", "top", "right", "bottom", "vis_left", "vis_top", "vis_right",

@@ -17,6 +17,7 @@ rule crops:
     threads: 1
     resources:
         mem_mb=2000,
+        runtime=30,
     benchmark:
         "results/benchmarks/crops/{seq}.tsv"
     log:
@@ -41,6 +42,7 @@ rule identity_split:
     threads: 1
     resources:
         mem_mb=1000,
+        runtime=10,
     benchmark:
         "results/benchmarks/split/identities.tsv"
     log:

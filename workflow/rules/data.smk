@@ -17,6 +17,7 @@ if SYNTHETIC:
         threads: 1
         resources:
             mem_mb=1500,
+            runtime=30,
         benchmark:
             "results/benchmarks/synth/{split}-{base}.tsv"
         log:
@@ -47,6 +48,7 @@ rule preview:
     threads: 1
     resources:
         mem_mb=1000,
+        runtime=10,
     benchmark:
         "results/benchmarks/preview/{seq}.tsv"
     log:

@@ -17,6 +17,8 @@ rule train_embedding:
     threads: 2
     resources:
         mem_mb=6000,
+        runtime=360,
+        gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
         "results/benchmarks/embedding/train.tsv"
     log:
@@ -41,6 +43,8 @@ rule embed_features:
     threads: 1
     resources:
         mem_mb=3000,
+        runtime=60,
+        gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
         "results/benchmarks/features/{seq}.tsv"
     log:

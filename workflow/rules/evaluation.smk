@@ -26,6 +26,7 @@ rule evaluate_head:
     threads: 1
     resources:
         mem_mb=2000,
+        runtime=30,
     benchmark:
         "results/benchmarks/roc/{head}_TS{j}.tsv"
     log:
@@ -47,6 +48,7 @@ rule evaluate_single_shot:
     threads: 1
     resources:
         mem_mb=2000,
+        runtime=30,
     benchmark:
         "results/benchmarks/roc/ssdoas_TS{j}.tsv"
     log:
@@ -71,6 +73,7 @@ rule tables:
     threads: 1
     resources:
         mem_mb=1000,
+        runtime=10,
     benchmark:
         "results/benchmarks/tables/matrix.tsv"
     log:
@@ -90,6 +93,7 @@ rule roc_figures:
     threads: 1
     resources:
         mem_mb=1500,
+        runtime=15,
     benchmark:
         "results/benchmarks/figures/roc.tsv"
     log:

@@ -22,6 +22,8 @@ rule train_head:
     threads: 1
     resources:
         mem_mb=3000,
+        runtime=180,
+        gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
         "results/benchmarks/heads/TR{i}.tsv"
     log:
@@ -48,6 +50,8 @@ rule train_literal_head:
     threads: 1
     resources:
         mem_mb=3000,
+        runtime=180,
+        gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
         "results/benchmarks/heads/concat-TR{i}.tsv"
     log:

@@ -60,6 +60,8 @@ rule embed_detections:
     threads: 1
     resources:
         mem_mb=3000,
+        runtime=60,
+        gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
         "results/benchmarks/detections/{tracked_base}.tsv"
     log:
@@ -86,6 +88,8 @@ rule track:
     threads: 1
     resources:
         mem_mb=2000,
+        runtime=60,
+        gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
         "results/benchmarks/tracking/{variant}/{seq}.tsv"
     log:
@@ -111,6 +115,7 @@ rule mot_metrics:
     threads: 1
     resources:
         mem_mb=2000,
+        runtime=60,
     benchmark:
         "results/benchmarks/tracking/metrics_{variant}.tsv"
     log:
@@ -133,6 +138,7 @@ rule mot_comparison:
     threads: 1
     resources:
         mem_mb=500,
+        runtime=10,
     benchmark:
         "results/benchmarks/tracking/comparison.tsv"
     log:
@@ -159,6 +165,7 @@ if TRACKED:
         threads: 1
         resources:
             mem_mb=1000,
+            runtime=15,
         benchmark:
             "results/benchmarks/tracking/overlay.tsv"
         log:

@@ -22,6 +22,7 @@ rule tracklets:
     threads: 1
     resources:
         mem_mb=2000,
+        runtime=30,
     benchmark:
         "results/benchmarks/tracklets/{tset}.tsv"
     log:
@@ -43,6 +44,7 @@ rule tracklet_summary:
     threads: 1
     resources:
         mem_mb=2000,
+        runtime=10,
     benchmark:
         "results/benchmarks/tracklets/summary.tsv"
     log:
