@@ -42,7 +42,9 @@ def test_the_small_config_through_slurm_equals_a_local_run(small_run, tmp_path):
     print(f"\nsmall config through Slurm: {wall:.0f} s wall")
     submitted = output.count("has been submitted with SLURM jobid")
     assert submitted > 50, output[-2000:]  # every job went through sbatch, none ran locally
-    assert (tmp_path / "results" / "logs" / "slurm").is_dir()
+    # Slurm's own job logs go under results/logs/slurm (the profile's slurm-logdir); the
+    # plugin deletes those of successful jobs, so check where they were announced.
+    assert f"(log: {tmp_path}/results/logs/slurm/rule_" in output
     local, remote = content_hashes(small_run / "results"), content_hashes(tmp_path / "results")
     assert sorted(local) == sorted(remote)
     different = [name for name in local if local[name] != remote[name]]
