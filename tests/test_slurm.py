@@ -30,7 +30,10 @@ def test_the_small_config_through_slurm_equals_a_local_run(small_run, tmp_path):
                "--directory", str(tmp_path), "--profile", str(PROJECT / "profiles" / "slurm"),
                "--configfile", str(SMALL_CONFIG), "--jobs", "4",
                "--slurm-init-seconds-before-status-checks", "5", "all"]
-    run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # From inside the working directory, as a user runs it: the plugin puts the profile's
+    # relative slurm-logdir under the directory snakemake starts in.
+    run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           cwd=tmp_path)
     try:
         output, _ = run.communicate(timeout=2400)
     except subprocess.TimeoutExpired:
