@@ -301,11 +301,14 @@ def cmd_track(args: argparse.Namespace) -> None:
             from msdoas.detections import read_detection_features
             features = read_detection_features(args.detections, det)[keep]
         elif args.embedding is not None:  # by hand: embed this sequence's detections here
-            from msdoas.detections import crop_all_copies
+            from msdoas.crops import crops_by_frame
             from msdoas.embedding import embed, load_model, resolve_device, use_bf16
             device = resolve_device(args.device)
-            _, pixels = crop_all_copies([seq], progress=not args.quiet)
-            features = embed(load_model(args.embedding, device), pixels[keep], device,
+            kept = det[keep]  # only the detections the tracker will see, cut from det read once
+            pixels = crops_by_frame(seq, kept["frame"].to_numpy(),
+                                    kept[["x", "y", "w", "h"]].to_numpy(float),
+                                    progress=not args.quiet, desc=f"det crops {seq.name}")
+            features = embed(load_model(args.embedding, device), pixels, device,
                              bf16=use_bf16(args.bf16, device))
         else:
             raise SystemExit(f"the {args.variant} tracker needs --detections (features from "
@@ -387,6 +390,12 @@ def cmd_benchmark_table(args: argparse.Namespace) -> None:
              int(table["jobs"].iloc[-1]) if len(table) else 0, args.out_csv)
 
 
+def _threads_option(parser: argparse.ArgumentParser, default: int | None = None) -> None:
+    """``--threads``: the rule's threads; ``main`` sets the thread pools from it."""
+    parser.add_argument("--threads", type=int, default=default,
+                        help="CPU threads (the rule's threads); default: all")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m msdoas", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -410,8 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--job", help="one planned sequence as JSON, as the workflow passes it")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("crops", help="cut 64x128 gt crops of one sequence to Parquet")
@@ -420,8 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classes", type=int, nargs="+", default=[1])
     p.add_argument("--min-visibility", type=float, default=0.0)
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_crops)
 
     p = sub.add_parser("split", help="split identities into train / val / test")
@@ -443,8 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-model", type=Path, required=True)
     p.add_argument("--out-history", type=Path, required=True)
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_train_embedding)
 
     p = sub.add_parser("embed", help="features of every crop of one sequence")
@@ -455,8 +461,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_embed)
 
     p = sub.add_parser("tracklets", help="one feature-tracklet set, e.g. TR4")
@@ -466,8 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settings", required=True, help="the tracklets section as JSON")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_tracklets)
 
     p = sub.add_parser("tracklet-summary", help="counts and histograms of tracklet sets")
@@ -486,8 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-model", type=Path, required=True)
     p.add_argument("--out-history", type=Path, required=True)
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_train_head)
 
     p = sub.add_parser("evaluate", help="ROC table of a head (or ssdoas) on a test set")
@@ -495,8 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tracklets", type=Path, required=True)
     p.add_argument("--features", type=Path, nargs="+", required=True)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("tables", help="max F1 / accuracy tables from ROC files")
@@ -519,8 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto")
     p.add_argument("--out", type=Path, nargs="+", required=True, help="one per folder")
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_embed_detections)
 
     p = sub.add_parser("track", help="run the online tracker on one sequence")
@@ -535,7 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--memory", type=int, default=15, help="T: features kept per track")
     p.add_argument("--bf16", default="auto", type=lambda v: v if v == "auto" else v == "true")
     p.add_argument("--device", default="auto")
-    p.add_argument("--threads", type=int, default=1)
+    _threads_option(p, default=1)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_track)
@@ -546,8 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--title", default="Tracking")
     p.add_argument("--out-csv", type=Path, required=True)
     p.add_argument("--out-md", type=Path, required=True)
-    p.add_argument("--threads", type=int, default=None,
-                   help="CPU threads (the rule's threads); default: all")
+    _threads_option(p)
     p.set_defaults(func=cmd_mot_metrics)
 
     p = sub.add_parser("mot-comparison", help="one table of the variants' global metrics")

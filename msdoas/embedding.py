@@ -33,7 +33,7 @@ from torch import nn
 from tqdm import tqdm
 
 from msdoas.atomic import atomic_path
-from msdoas.doas import single_shot_doas  # noqa: F401  (re-exported: part of this API)
+from msdoas.doas import single_shot_doas
 from msdoas.errors import MsdoasError
 from msdoas.evaluation import max_accuracy
 from msdoas.modelio import load_module, save_checkpoint, use_bf16

@@ -160,10 +160,6 @@ class Track:
     score: float = 1.0
 
     @property
-    def box(self) -> np.ndarray:
-        return xyah_to_xywh(self.mean)
-
-    @property
     def mature(self) -> bool:
         """Has T observations: the multi-shot DoAS applies (else the single-shot one)."""
         return self.observed >= self.memory

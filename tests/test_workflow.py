@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import re
 import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 
@@ -14,9 +13,7 @@ import yaml
 from conftest import PROJECT, SMALL_CONFIG, run_snakemake
 
 
-def snakemake(workdir: Path, *args: str, check: bool = True,
-              env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return run_snakemake(workdir, *args, check=check, env=env)
+snakemake = run_snakemake
 
 
 def job_counts(output: str) -> dict[str, int]:
