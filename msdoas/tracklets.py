@@ -46,6 +46,9 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from functools import lru_cache
+from itertools import combinations
+from math import comb
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +64,8 @@ log = logging.getLogger(__name__)
 
 FORMULATIONS = (1, 2, 3, 4, 5)
 SET_SPLITS = {"TR": "train", "VAL": "val", "TS": "test"}
-_BIG = np.int64(1 << 32)  # key = code * _BIG + frame
+_BIG = np.int64(1 << 32)  # sort key = identity * _BIG + frame
+_SUBSET_TABLE_LIMIT = 100_000  # rows of a table of all subsets (see _distinct_slots)
 
 
 class TrackletError(MsdoasError):
@@ -93,7 +97,14 @@ class TrackletSettings:
 
 @dataclass(frozen=True)
 class CropIndex:
-    """The crops of one split, sorted by (identity, frame), with lookup keys."""
+    """The crops of one split, sorted by (identity, frame), with lookup tables.
+
+    Every lookup the generator makes is a gather in a dense table (no binary search):
+    ``dense`` maps (identity rank, frame) to a position, ``back_run`` says how many
+    consecutive frames of its identity end at a position, ``rank_start``/``rank_stop`` bound
+    an identity's positions and ``frame_start``/``frame_stop`` the slice of ``frame_order``
+    holding one (sequence, frame).
+    """
 
     seq_names: tuple[str, ...]
     seq: np.ndarray  # int32 code into seq_names
@@ -101,12 +112,15 @@ class CropIndex:
     frame: np.ndarray  # int32
     id: np.ndarray  # int32 gt id within the sequence
     identity: np.ndarray  # int64 global identity code (seq, id)
-    key: np.ndarray  # identity * _BIG + frame, sorted ascending
-    frame_order: np.ndarray  # positions sorted by (seq, frame)
-    frame_key: np.ndarray  # (seq * _BIG + frame)[frame_order]
-    rank: np.ndarray  # int64 dense rank of each position's identity, 0..identities-1
-    stride: int  # frames per identity row of ``dense`` (the largest frame + 1)
+    rank: np.ndarray  # int32 dense rank of each position's identity, 0..identities-1
+    stride: int  # frames per row of the dense tables (the largest frame + 1)
     dense: np.ndarray  # int32 position of (rank * stride + frame), -1 where no crop
+    back_run: np.ndarray  # int32 consecutive frames of the identity ending here (>= 1)
+    rank_start: np.ndarray  # int32 first position of each identity rank
+    rank_stop: np.ndarray  # int32 one past its last position
+    frame_order: np.ndarray  # int32 positions sorted by (seq, frame)
+    frame_start: np.ndarray  # int32 slice of frame_order for (seq * stride + frame)
+    frame_stop: np.ndarray  # int32
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -130,128 +144,212 @@ def build_index(crops: pd.DataFrame, split_table: pd.DataFrame, split: str) -> C
     seq, identity, frame, key = seq[order], identity[order], frame[order], key[order]
     if len(key) and (np.diff(key) == 0).any():
         raise TrackletError("two crops of one identity in one frame: the crops are corrupt")
-    frame_key_all = seq.astype(np.int64) * _BIG + frame
-    frame_order = np.argsort(frame_key_all, kind="stable")
-    # A dense (identity, frame) -> position table: run lookups are one gather, not a
-    # binary search per element (identities x frames int32: 2 MB for 500 x 1050).
-    rank = np.cumsum(np.r_[False, identity[1:] != identity[:-1]]).astype(np.int64)
-    stride = int(frame.max()) + 1 if len(frame) else 1
-    dense = np.full((int(rank[-1]) + 1 if len(rank) else 0) * stride, -1, np.int32)
-    dense[rank * stride + frame] = np.arange(len(frame), dtype=np.int32)
+    n = len(frame)
+    positions = np.arange(n, dtype=np.int32)
+    new_identity = np.r_[True, identity[1:] != identity[:-1]] if n else np.zeros(0, bool)
+    rank = (np.cumsum(new_identity) - 1).astype(np.int32)
+    identities = int(rank[-1]) + 1 if n else 0
+    stride = int(frame.max()) + 1 if n else 1
+    # identities x frames int32 each: 2 MB for 500 identities x 1050 frames.
+    dense = np.full(identities * stride, -1, np.int32)
+    dense[rank.astype(np.int64) * stride + frame] = positions
+    run_begins = np.r_[True, np.diff(key) != 1] if n else np.zeros(0, bool)
+    back_run = positions - np.maximum.accumulate(np.where(run_begins, positions, 0)) + 1
+    rank_start = positions[new_identity]
+    rank_stop = np.r_[rank_start[1:], n].astype(np.int32)
+    frame_slot = seq.astype(np.int64) * stride + frame
+    frame_order = np.argsort(frame_slot, kind="stable").astype(np.int32)
+    counts = np.bincount(frame_slot, minlength=len(seq_names) * stride)
+    frame_stop = np.cumsum(counts).astype(np.int32)
     return CropIndex(seq_names=seq_names, seq=seq,
                      crop_index=rows["crop_index"].to_numpy(np.int64)[order], frame=frame,
-                     id=rows["id"].to_numpy(np.int32)[order], identity=identity, key=key,
-                     frame_order=frame_order, frame_key=frame_key_all[frame_order],
-                     rank=rank, stride=stride, dense=dense)
+                     id=rows["id"].to_numpy(np.int32)[order], identity=identity, rank=rank,
+                     stride=stride, dense=dense, back_run=back_run.astype(np.int32),
+                     rank_start=rank_start, rank_stop=rank_stop, frame_order=frame_order,
+                     frame_start=(frame_stop - counts).astype(np.int32),
+                     frame_stop=frame_stop)
 
 
-def _random_subsets(rng: np.random.Generator, slots: int, counts: np.ndarray) -> np.ndarray:
-    """(len(counts), slots) mask with ``counts[i]`` distinct uniformly chosen slots per row.
+@lru_cache(maxsize=64)
+def _subsets(slots: int, size: int) -> np.ndarray:
+    """(C(slots, size), size) int32: every sorted subset of ``size`` of range(slots)."""
+    return np.array(list(combinations(range(slots), size)), np.int32).reshape(-1, size)
 
-    Draws one slot at a time and redraws collisions: for the few slots chosen here (S, N) it
-    is several times cheaper than ranking a random matrix row by row.
+
+def _distinct_slots(rng: np.random.Generator, slots: int, counts: np.ndarray,
+                    width: int) -> np.ndarray:
+    """(width, len(counts)) slots, sorted down each column: ``counts[i]`` distinct uniformly
+    chosen ones for row i, then the sentinel ``slots`` (which sorts last).
+
+    A uniform index into the table of all subsets of each size (C(15, 4) = 1365 rows for
+    the defaults); where that table would be large, one slot at a time, redrawing
+    collisions.
     """
-    mask = np.zeros((len(counts), slots), bool)
-    for j in range(int(counts.max()) if len(counts) else 0):
-        rows = np.flatnonzero(counts > j)
-        while len(rows):
-            pick = rng.integers(slots, size=len(rows))
-            free = ~mask[rows, pick]
-            mask[rows[free], pick[free]] = True
-            rows = rows[~free]
-    return mask
+    chosen = np.full((width, len(counts)), slots, np.int32)
+    for size in range(1, min(width, int(counts.max()) if len(counts) else 0) + 1):
+        rows = np.flatnonzero(counts == size)
+        if comb(slots, size) <= _SUBSET_TABLE_LIMIT:
+            table = _subsets(slots, size)
+            chosen[:size, rows] = table[rng.integers(len(table), size=len(rows))].T
+            continue
+        for j in range(size):
+            todo = rows
+            while len(todo):
+                pick = rng.integers(slots, size=len(todo), dtype=np.int32)
+                clash = (chosen[:j, todo] == pick).any(axis=0)
+                chosen[j, todo[~clash]] = pick[~clash]
+                todo = todo[clash]
+        chosen[:, rows] = np.sort(chosen[:, rows], axis=0)
+    return chosen
 
 
-def _diffs(count: int, length: int, formulation: int, positive: bool,
-           settings: TrackletSettings, rng: np.random.Generator) -> np.ndarray:
-    """Frame differences between consecutive elements of the agent's run (count x length-1).
+@dataclass(frozen=True)
+class _Jumps:
+    """Frame steps of agent runs: ``slot[k, i]`` is the index n of a d_n of run i (sorted
+    down the column; the sentinel ``length - 1`` where unused), ``gap[k, i]`` that d_n."""
+
+    slot: np.ndarray  # (K, count) int32
+    gap: np.ndarray  # (K, count) int32, 1 where unused
+
+
+def _has_jumps(formulation: int, positive: bool) -> bool:
+    return formulation in (3, 5) or (formulation == 2 and positive)
+
+
+def _jumps(count: int, length: int, formulation: int, positive: bool,
+           settings: TrackletSettings, rng: np.random.Generator) -> _Jumps:
+    """The random frame steps of ``count`` agent runs of ``length`` crops (formulations
+    with steps only, see :func:`_has_jumps`).
 
     For positives the run is x0..xT (d_0 first), for negatives x1..xT.
     """
-    diffs = np.ones((count, length - 1), np.int32)
+    slots = length - 1
     if formulation == 2 and positive:
-        diffs[:, 0] = rng.integers(1, settings.F + 1, size=count, dtype=np.int32)
-    elif formulation in (3, 5):
-        slots = length - 1
-        steps = rng.integers(1, min(settings.S, slots) + 1, size=count)
-        chosen = _random_subsets(rng, slots, steps)
-        diffs[chosen] = rng.integers(2, settings.F + 1, size=int(chosen.sum()), dtype=np.int32)
-    return diffs
+        return _Jumps(slot=np.zeros((1, count), np.int32),
+                      gap=rng.integers(1, settings.F + 1, size=(1, count), dtype=np.int32))
+    width = min(settings.S, slots)
+    steps = rng.integers(1, width + 1, size=count)
+    slot = _distinct_slots(rng, slots, steps, width)
+    gap = rng.integers(2, settings.F + 1, size=(width, count), dtype=np.int32)
+    gap[slot == slots] = 1
+    return _Jumps(slot=slot, gap=gap)
+
+
+def _run_positions(start: np.ndarray, length: int, bases: list[np.ndarray] | None = None,
+                   offsets: np.ndarray | None = None) -> np.ndarray:
+    """(count, length) int32 positions of runs whose x at element 0 is ``start``.
+
+    A segment of consecutive frames holds consecutive positions: element e of the segment
+    that begins at element ``offsets[k]`` is at ``bases[k] - e`` (segment 0: ``start``).
+    Unused segments begin at ``length``; each segment adds its change of base from its
+    first element on (one scatter, one running sum).
+    """
+    column = np.arange(length, dtype=np.int32)
+    if not bases:
+        return start[:, None] - column
+    steps = np.zeros((len(start), length + 1), np.int32)
+    steps[:, 0] = start
+    row_begins = np.arange(0, steps.size, length + 1)
+    flat_steps = steps.reshape(-1)
+    previous = start
+    for base, offset in zip(bases, offsets):
+        flat_steps[row_begins + offset] = base - previous
+        previous = base
+    return np.cumsum(steps[:, :length], axis=1, dtype=np.int32) - column
 
 
 def _agent_runs(index: CropIndex, count: int, length: int, formulation: int, positive: bool,
-                settings: TrackletSettings, rng: np.random.Generator, what: str) -> np.ndarray:
-    """(count, length) positions of runs of one identity with the formulation's frame steps.
+                settings: TrackletSettings, rng: np.random.Generator,
+                what: str) -> tuple[np.ndarray, np.ndarray]:
+    """(count, length) int32 positions of runs of one identity with the formulation's frame
+    steps, most recent first, and each run's number of steps d_n > 1.
 
-    Rejection sampling: draw a first (most recent) crop and the steps, keep the draws whose
-    every element exists (one gather in the dense (identity, frame) table). Raises
-    :class:`TrackletError` when the split cannot supply them.
+    Runs without steps are drawn uniformly from the positions that end ``length``
+    consecutive frames. Runs with steps are rejection-sampled (a uniform first crop and
+    random steps, kept when every segment of consecutive frames exists): a check costs one
+    gather per segment, not per element. Raises :class:`TrackletError` when the split
+    cannot supply them.
     """
-    found: list[np.ndarray] = []
-    have, tries, drawn, accepted = 0, 0, 0, 0
+    def fail(detail: str) -> TrackletError:
+        return TrackletError(
+            f"formulation {_roman(formulation)} needs {what}: runs of {length} crops of "
+            f"one identity (T={settings.T}, frame steps up to F={settings.F}); {detail}. "
+            f"The longest run of consecutive frames here is {_longest_run(index)}: lower "
+            "tracklets.T or crops.min_visibility, or use longer sequences")
+
+    if not _has_jumps(formulation, positive):
+        valid = np.flatnonzero(index.back_run >= length).astype(np.int32)
+        if len(valid) == 0:
+            raise fail("there is none")
+        start = valid[rng.integers(len(valid), size=count)]
+        return _run_positions(start, length), np.zeros(count, np.int8)
+    found: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    have, tries, drawn = 0, 0, 0
     while have < count:
-        rate = accepted / drawn if accepted else 0.5
+        rate = have / drawn if have else 0.5
         batch = max(1024, int(1.1 * (count - have) / rate))
-        start = rng.integers(len(index), size=batch)
-        diffs = _diffs(batch, length, formulation, positive, settings, rng)
-        frames = np.empty((batch, length), np.int64)
-        frames[:, 0] = index.frame[start]
-        frames[:, 1:] = frames[:, :1] - np.cumsum(diffs, axis=1)
-        inside = frames[:, -1] >= 1  # frames decrease along the run
-        flat = index.rank[start][:, None] * index.stride + np.maximum(frames, 0)
-        pos = index.dense[flat]
-        ok = inside & (pos >= 0).all(axis=1)
-        found.append(pos[ok].astype(np.int64))
-        have += int(ok.sum())
-        accepted += int(ok.sum())
+        start = rng.integers(len(index), size=batch, dtype=np.int32)
+        jumps = _jumps(batch, length, formulation, positive, settings, rng)
+        offsets = jumps.slot + 1  # the element each later segment begins with
+        row = index.rank[start] * np.int32(index.stride)
+        frame = index.frame[start]
+        ok = index.back_run[start] >= offsets[0]
+        bases = np.empty_like(offsets)
+        for k in range(len(offsets)):
+            end = offsets[k + 1] if k + 1 < len(offsets) else length
+            frame = frame - jumps.gap[k]  # f0 less the steps d_n > 1 up to segment k
+            top_frame = frame - (offsets[k] - (k + 1))  # and the steps of one frame before it
+            used = end > offsets[k]
+            top = index.dense[row + np.where(used, np.maximum(top_frame, 0), 0)]
+            ok &= ~used | ((top_frame >= 1) & (top >= 0)
+                           & (index.back_run[top] >= end - offsets[k]))
+            bases[k] = top + offsets[k]
+        keep = np.flatnonzero(ok)
+        steps = (jumps.gap[:, keep] > 1).sum(axis=0).astype(np.int8)
+        found.append((start[keep], bases[:, keep], offsets[:, keep], steps))
+        have += len(keep)
         drawn += batch
         tries += 1
         if tries >= 200 or (tries >= 5 and have == 0):
-            raise TrackletError(
-                f"formulation {_roman(formulation)} needs {what}: runs of {length} crops of "
-                f"one identity (T={settings.T}, frame steps up to F={settings.F}); only "
-                f"{have} of {drawn} random draws fit. The longest run of consecutive frames "
-                f"here is {_longest_run(index)}: lower tracklets.T or crops.min_visibility, "
-                "or use longer sequences")
-    return np.concatenate(found)[:count]
+            raise fail(f"only {have} of {drawn} random draws fit")
+    start = np.concatenate([part[0] for part in found])[:count]
+    bases = np.concatenate([part[1] for part in found], axis=1)[:, :count]
+    offsets = np.concatenate([part[2] for part in found], axis=1)[:, :count]
+    steps = np.concatenate([part[3] for part in found])[:count]
+    return _run_positions(start, length, list(bases), offsets), steps
 
 
 def _longest_run(index: CropIndex) -> int:
-    if len(index) == 0:
-        return 0
-    breaks = np.flatnonzero(np.diff(index.key) != 1)
-    bounds = np.r_[-1, breaks, len(index) - 1]
-    return int(np.diff(bounds).max())
+    return int(index.back_run.max()) if len(index) else 0
 
 
 def _other_identity(index: CropIndex, avoid: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A uniformly drawn crop whose identity differs from ``avoid`` (element-wise)."""
-    if len(np.unique(index.identity)) < 2:
+    """A uniformly drawn crop whose identity rank differs from ``avoid`` (element-wise)."""
+    if len(index.rank_start) < 2:
         raise TrackletError("negatives and intruders need at least two identities in the split")
-    pick = rng.integers(len(index), size=avoid.shape)
-    clash = index.identity[pick] == avoid
-    while clash.any():
-        pick[clash] = rng.integers(len(index), size=int(clash.sum()))
-        clash = index.identity[pick] == avoid
+    pick = rng.integers(len(index), size=avoid.shape, dtype=np.int32)
+    clash = np.flatnonzero(index.rank[pick] == avoid)
+    while len(clash):
+        pick[clash] = rng.integers(len(index), size=len(clash), dtype=np.int32)
+        clash = clash[index.rank[pick[clash]] == avoid[clash]]
     return pick
 
 
 def _same_frame_other(index: CropIndex, like: np.ndarray, avoid: np.ndarray,
                       rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """A crop of another identity in the same sequence and frame as ``like`` (if any)."""
-    wanted = index.seq[like].astype(np.int64) * _BIG + index.frame[like]
-    lo = np.searchsorted(index.frame_key, wanted, side="left")
-    hi = np.searchsorted(index.frame_key, wanted, side="right")
-    pick = np.full(like.shape, -1, np.int64)
+    slot = index.seq[like].astype(np.int64) * index.stride + index.frame[like]
+    lo, hi = index.frame_start[slot], index.frame_stop[slot]
+    pick = np.full(like.shape, -1, np.int32)
+    todo = np.arange(len(like))
     for _ in range(4):
-        todo = pick < 0
-        if not todo.any():
+        if not len(todo):
             break
-        choice = lo[todo] + np.floor(rng.random(int(todo.sum())) * (hi[todo] - lo[todo]))
-        candidate = index.frame_order[choice.astype(np.int64)]
-        good = index.identity[candidate] != avoid[todo]
-        idx = np.flatnonzero(todo)[good]
-        pick[idx] = candidate[good]
+        choice = lo[todo] + (rng.random(len(todo)) * (hi[todo] - lo[todo])).astype(np.int32)
+        candidate = index.frame_order[choice]
+        good = index.rank[candidate] != avoid[todo]
+        pick[todo[good]] = candidate[good]
+        todo = todo[~good]
     return pick, pick >= 0
 
 
@@ -261,7 +359,7 @@ def _roman(formulation: int) -> str:
 
 @dataclass(frozen=True)
 class TrackletArrays:
-    positions: np.ndarray  # (M, T+1) positions into the CropIndex
+    positions: np.ndarray  # (M, T+1) int32 positions into the CropIndex
     label: np.ndarray  # (M,) int8
     intruders: np.ndarray  # (M,) int8
     steps: np.ndarray  # (M,) int8
@@ -276,75 +374,67 @@ def generate(index: CropIndex, formulation: int, size: int, settings: TrackletSe
     T = settings.T
     n_pos = size // 2
     n_neg = size - n_pos
-    positives = _agent_runs(index, n_pos, T + 1, formulation, True, settings, rng,
-                            "positive tracklets")
-    history = _agent_runs(index, n_neg, T, formulation, False, settings, rng,
-                          "negative tracklets' agent histories")
-    agent_neg = index.identity[history[:, 0]]
-    x0_neg = _other_identity(index, agent_neg, rng)
-    negatives = np.concatenate([x0_neg[:, None], history], axis=1)
-    positions = np.concatenate([positives, negatives])
-    run_frames = index.frame[positions]  # before intruders replace anything
-    run_diffs = run_frames[:, :-1] - run_frames[:, 1:]
-    run_diffs[n_pos:, 0] = 1  # a negative's x0 is not part of the agent's run
-    steps = (run_diffs > 1).sum(axis=1).astype(np.int8)
+    positives, pos_steps = _agent_runs(index, n_pos, T + 1, formulation, True, settings, rng,
+                                       "positive tracklets")
+    history, neg_steps = _agent_runs(index, n_neg, T, formulation, False, settings, rng,
+                                     "negative tracklets' agent histories")
+    positions = np.empty((size, T + 1), np.int32)
+    positions[:n_pos] = positives
+    positions[n_pos:, 1:] = history
+    agent = index.rank[positions[:, 1]]  # the agent of every row, before any intruder
+    positions[n_pos:, 0] = _other_identity(index, agent[n_pos:], rng)
+    steps = np.concatenate([pos_steps, neg_steps])
     is_positive = np.r_[np.ones(n_pos, bool), np.zeros(n_neg, bool)]
-    agent = index.identity[positions[:, 1]].copy()
-    agent[:n_pos] = index.identity[positives[:, 0]]
-    intruder_mask = np.zeros(positions.shape, bool)
+    intruders = np.zeros(size, np.int8)
+    intruder_at_x1 = np.zeros(size, bool)
+    intruder_cells = np.zeros(0, np.int64)
     if formulation in (4, 5):
         count = rng.integers(1, settings.N + 1, size=size)
-        intruder_mask[:, 1:] = _random_subsets(rng, T, count)
-        rows, cols = np.nonzero(intruder_mask)
+        chosen = _distinct_slots(rng, T, count, settings.N)
+        used = chosen < T
+        rows = np.nonzero(used)[1]
+        flat_positions = positions.reshape(-1)  # a view: (row, column) is row * (T+1) + column
+        cells = rows * (T + 1) + chosen[used] + 1  # x1..xT
+        intruders = count.astype(np.int8)
+        intruder_at_x1 = chosen[0] == 0
         avoid = agent[rows]
         replacement = _other_identity(index, avoid, rng)
-        same = rng.random(len(rows)) < settings.same_frame_intruders
-        if same.any():
-            near, ok = _same_frame_other(index, positions[rows[same], cols[same]], avoid[same],
-                                         rng)
-            chosen = np.flatnonzero(same)[ok]
-            replacement[chosen] = near[ok]
-        positions[rows, cols] = replacement
+        same = np.flatnonzero(rng.random(len(rows)) < settings.same_frame_intruders)
+        if len(same):
+            near, ok = _same_frame_other(index, flat_positions[cells[same]], avoid[same], rng)
+            replacement[same[ok]] = near[ok]
+        flat_positions[cells] = replacement
+        intruder_cells = cells
         # Negatives may ask about one of their own intruders (a different crop of that
         # person): the x0 shares an identity with an intruder.
         neg_rows = np.flatnonzero(~is_positive & (rng.random(size) < settings.x0_from_intruder))
         if len(neg_rows):
-            first = np.argmax(intruder_mask[neg_rows], axis=1)
-            intruder_identity = index.identity[positions[neg_rows, first]]
-            lo = np.searchsorted(index.key, intruder_identity * _BIG, side="left")
-            hi = np.searchsorted(index.key, (intruder_identity + 1) * _BIG, side="left")
-            pick = lo + np.floor(rng.random(len(neg_rows)) * (hi - lo)).astype(np.int64)
-            positions[neg_rows, 0] = pick
-    identity = index.identity[positions]
-    label = (identity[:, 0] == _mode(identity[:, 1:])).astype(np.int8)
-    expected = is_positive.astype(np.int8)
-    if not (label == expected).all():  # pragma: no cover - a generator bug, not bad input
-        raise AssertionError("generated labels disagree with the mode rule")
-    frames = index.frame[positions]
-    gap0 = np.where(is_positive & ~intruder_mask[:, 1], frames[:, 0] - frames[:, 1], 0)
+            # The first used column of a row is its smallest slot.
+            first = neg_rows * (T + 1) + chosen[0, neg_rows] + 1
+            intruder_rank = index.rank[flat_positions[first]]
+            lo, hi = index.rank_start[intruder_rank], index.rank_stop[intruder_rank]
+            positions[neg_rows, 0] = lo + (rng.random(len(neg_rows)) * (hi - lo)).astype(np.int32)
+    _check_labels(index, positions, agent, is_positive, intruder_cells, T)
+    gap0 = np.where(is_positive & ~intruder_at_x1,
+                    index.frame[positions[:, 0]] - index.frame[positions[:, 1]], 0)
     order = rng.permutation(size)
-    return TrackletArrays(positions=positions[order], label=label[order],
-                          intruders=intruder_mask.sum(axis=1).astype(np.int8)[order],
+    return TrackletArrays(positions=np.take(positions, order, axis=0),
+                          label=is_positive.astype(np.int8)[order], intruders=intruders[order],
                           steps=steps[order], gap0=gap0.astype(np.int32)[order])
 
 
-def _mode(identity: np.ndarray) -> np.ndarray:
-    """Row-wise mode (ties: the smallest code; with N < T/2 the agent never ties)."""
-    sorted_ids = np.sort(identity, axis=1)
-    n, t = sorted_ids.shape
-    # A value held by more than half of a row sits in its sorted middle: the usual case
-    # (N < T/2), in one comparison instead of run counting.
-    middle = sorted_ids[:, t // 2]
-    if ((identity == middle[:, None]).sum(axis=1) * 2 > t).all():
-        return middle
-    starts = np.ones((n, t), bool)
-    starts[:, 1:] = sorted_ids[:, 1:] != sorted_ids[:, :-1]
-    run_id = np.cumsum(starts, axis=1) - 1
-    counts = np.zeros((n, t), np.int64)
-    np.add.at(counts, (np.repeat(np.arange(n), t), run_id.ravel()), 1)
-    best_run = np.argmax(counts, axis=1)
-    first_of_run = np.argmax(run_id == best_run[:, None], axis=1)
-    return sorted_ids[np.arange(n), first_of_run]
+def _check_labels(index: CropIndex, positions: np.ndarray, agent: np.ndarray,
+                  is_positive: np.ndarray, intruder_cells: np.ndarray, T: int) -> None:
+    """The mode rule holds. Runs are of the agent alone by construction, so it suffices that
+    no intruder is the agent, fewer than T/2 elements are intruders (the agent is the strict
+    mode) and x0 is the agent exactly in positives. A generator bug, not bad input, if not.
+    """
+    rows = intruder_cells // (T + 1)
+    intruder_rank = index.rank[positions.reshape(-1)[intruder_cells]]
+    if (2 * np.bincount(rows, minlength=len(positions)).max(initial=0) >= T
+            or (intruder_rank == agent[rows]).any()
+            or ((index.rank[positions[:, 0]] == agent) != is_positive).any()):
+        raise AssertionError("generated labels disagree with the mode rule")  # pragma: no cover
 
 
 def to_table(index: CropIndex, arrays: TrackletArrays) -> pa.Table:

@@ -163,21 +163,56 @@ def test_empty_split_is_named(world):
         build_index(crops, identities.assign(split="train"), "val")
 
 
-def test_mode_takes_the_majority_fast_and_breaks_ties_by_the_smallest_code():
-    from msdoas.tracklets import _mode
-    majority = np.array([[5, 2, 5, 5, 9], [1, 1, 7, 1, 1]])
-    np.testing.assert_array_equal(_mode(majority), [5, 1])
-    # No majority in the second row: the general path, ties to the smallest code.
-    mixed = np.array([[5, 2, 5, 5, 9, 5], [3, 3, 8, 8, 1, 2]])
-    np.testing.assert_array_equal(_mode(mixed), [5, 3])
-
-
-def test_random_subsets_choose_exactly_the_asked_number_of_distinct_slots():
-    from msdoas.tracklets import _random_subsets
+@pytest.mark.parametrize("slots, width, table", [(15, 4, True), (15, 3, True), (40, 6, False)])
+def test_distinct_slots_are_uniform_subsets_of_the_asked_size(slots, width, table, monkeypatch):
+    from msdoas import tracklets
+    if not table:  # C(40, 6) rows is above the table limit: the redraw path
+        assert tracklets.comb(slots, width) > tracklets._SUBSET_TABLE_LIMIT
     rng = np.random.default_rng(0)
-    counts = rng.integers(1, 5, size=20000)
-    mask = _random_subsets(rng, 15, counts)
-    np.testing.assert_array_equal(mask.sum(axis=1), counts)
-    # Every slot is about equally likely (uniform subsets): within 5% of the mean.
-    per_slot = mask.sum(axis=0)
-    assert np.abs(per_slot / per_slot.mean() - 1).max() < 0.05
+    counts = rng.integers(1, width + 1, size=30000)
+    chosen = tracklets._distinct_slots(rng, slots, counts, width)
+    assert chosen.shape == (width, len(counts))
+    used = chosen < slots
+    np.testing.assert_array_equal(used.sum(axis=0), counts)
+    # Sorted down each column, so distinct; the sentinel only after the used slots.
+    assert (np.diff(chosen, axis=0) > 0)[used[1:]].all()
+    # Every slot is about equally likely within each size (uniform subsets): no slot's
+    # count is more than 5 standard deviations (Poisson) off the mean.
+    for size in range(1, width + 1):
+        picked = chosen[:, counts == size]
+        per_slot = np.bincount(picked[picked < slots], minlength=slots)
+        assert np.abs(per_slot - per_slot.mean()).max() < 5 * np.sqrt(per_slot.mean())
+
+
+def test_runs_without_steps_are_drawn_from_every_possible_run(world):
+    crops, identities = world
+    index = build_index(crops, identities, "train")
+    arrays = generate(index, 1, 3000, SETTINGS, np.random.default_rng(0))
+    starts = arrays.positions[arrays.label == 1, 0]
+    possible = np.flatnonzero(index.back_run >= SETTINGS.T + 1)
+    assert set(starts) <= set(possible)
+    assert len(set(starts)) > 0.6 * len(possible)
+
+
+def test_the_label_check_catches_a_broken_tracklet(world):
+    from msdoas.tracklets import _check_labels
+    crops, identities = world
+    index = build_index(crops, identities, "train")
+    arrays = generate(index, 4, 200, SETTINGS, np.random.default_rng(0))
+    agent_of_row = [np.bincount(index.rank[row[1:]]).argmax() for row in arrays.positions]
+    agent = np.asarray(agent_of_row, np.int32)
+    is_positive = arrays.label == 1
+    T = SETTINGS.T
+    cells = np.flatnonzero((index.rank[arrays.positions] != agent[:, None]).ravel())
+    cells = cells[cells % (T + 1) != 0]  # the intruders: non-agent elements of x1..xT
+    _check_labels(index, arrays.positions, agent, is_positive, cells, T)  # a correct set
+    broken = arrays.positions.copy()
+    first_negative = int(np.flatnonzero(~is_positive)[0])
+    broken[first_negative, 0] = broken[first_negative, 1]  # x0 := the agent, label still 0
+    with pytest.raises(AssertionError, match="mode rule"):
+        _check_labels(index, broken, agent, is_positive, cells, T)
+    row = arrays.positions[first_negative]
+    agent_column = 1 + int(np.flatnonzero(index.rank[row[1:]] == agent[first_negative])[0])
+    with pytest.raises(AssertionError, match="mode rule"):  # an "intruder" that is the agent
+        _check_labels(index, arrays.positions, agent, is_positive,
+                      np.r_[cells, first_negative * (T + 1) + agent_column], T)
