@@ -1,9 +1,9 @@
 """Online tracking-by-detection whose association uses MS-DoAS with motion cues (Sec. 6.3).
 
 Kept apart as in ByteTrack: :class:`KalmanFilter` (constant velocity on centre, aspect and
-height), the association (:func:`associate`, scipy's ``linear_sum_assignment``) and the
-track state (:class:`Track`). :meth:`Tracker.update` takes one frame's detections with their
-appearance features and returns the confirmed tracks.
+height), the association (:func:`assign`, scipy's ``linear_sum_assignment``) and the track
+state (:class:`TrackState`, one row of arrays per track). :meth:`Tracker.update` takes
+one frame's detections with their appearance features and returns the confirmed tracks.
 
 Per frame:
 
@@ -27,7 +27,8 @@ against the most recent feature, for every track) and ``motion`` (no appearance:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -39,6 +40,7 @@ from msdoas.metrics import iou
 
 CHI2_95_4DOF = 9.4877
 VARIANTS = ("msdoas", "ssdoas", "motion")
+DIAGONAL_8, DIAGONAL_4 = np.arange(8), np.arange(4)  # covariance diagonal indices
 
 
 # --------------------------------------------------------------------------- Kalman filter
@@ -47,7 +49,8 @@ VARIANTS = ("msdoas", "ssdoas", "motion")
 class KalmanFilter:
     """Constant-velocity filter on (cx, cy, a, h) and their velocities (as in SORT/ByteTrack).
 
-    Noise scales with the box height, so small and large people are treated alike.
+    Noise scales with the box height, so small and large people are treated alike. Every
+    step takes A tracks at once ((A, 8) means, (A, 8, 8) covariances), or one track.
     """
 
     std_position = 1.0 / 20
@@ -56,50 +59,71 @@ class KalmanFilter:
     def __init__(self) -> None:
         self.motion = np.eye(8)
         self.motion[:4, 4:] = np.eye(4)
-        self.observe = np.eye(4, 8)
+        p, v = self.std_position, self.std_velocity
+        # Noise standard deviations as scale * h + floor, per state (or box) entry: one
+        # product and one sum for all tracks, the same values as entry by entry.
+        self.initial_noise = (np.array([2 * p, 2 * p, 0, 2 * p, 10 * v, 10 * v, 0, 10 * v]),
+                              np.array([0, 0, 1e-2, 0, 0, 0, 1e-5, 0]))
+        self.process_noise = (np.array([p, p, 0, p, v, v, 0, v]),
+                              np.array([0, 0, 1e-2, 0, 0, 0, 1e-5, 0]))
+        self.measurement_noise = (np.array([p, p, 0, p]), np.array([0, 0, 1e-1, 0]))
 
-    def initiate(self, measurement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        mean = np.r_[measurement, np.zeros(4)]
-        h = measurement[3]
-        std = [2 * self.std_position * h, 2 * self.std_position * h, 1e-2,
-               2 * self.std_position * h, 10 * self.std_velocity * h,
-               10 * self.std_velocity * h, 1e-5, 10 * self.std_velocity * h]
-        return mean, np.diag(np.square(std))
+    @staticmethod
+    def _variance(h: np.ndarray, noise: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """(A, k) variances of A tracks of heights ``h`` (A,) for a (scale, floor) noise."""
+        scale, floor = noise
+        return np.square(h[:, None] * scale + floor)
+
+    def initiate(self, measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """New tracks at (A, 4) (cx, cy, a, h) boxes (or one (4,) box), at rest."""
+        if measurements.ndim == 1:
+            mean, cov = self.initiate(measurements[None])
+            return mean[0], cov[0]
+        covs = np.zeros((len(measurements), 8, 8))
+        covs[:, DIAGONAL_8, DIAGONAL_8] = self._variance(measurements[:, 3], self.initial_noise)
+        return np.concatenate([measurements, np.zeros_like(measurements)], axis=1), covs
 
     def predict(self, means: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predict (A, 8) means and (A, 8, 8) covariances of A tracks in one batched step
-        (or one (8,) mean and (8, 8) covariance)."""
+        (or one (8,) mean and (8, 8) covariance).
+
+        With F = [[I, I], [0, I]], F P F^T is two block sums: the same single roundings as
+        the matrix products (whose other terms are exact zeros), in 3 array operations.
+        """
         if means.ndim == 1:
             mean, cov = self.predict(means[None], covs[None])
             return mean[0], cov[0]
-        h = means[:, 3]
-        std = np.stack([self.std_position * h, self.std_position * h, np.full_like(h, 1e-2),
-                        self.std_position * h, self.std_velocity * h, self.std_velocity * h,
-                        np.full_like(h, 1e-5), self.std_velocity * h], axis=1)
+        variance = self._variance(means[:, 3], self.process_noise)
         means = means @ self.motion.T
-        covs = self.motion @ covs @ self.motion.T
-        covs[:, np.arange(8), np.arange(8)] += np.square(std)
+        covs = covs.copy()
+        covs[:, :4] += covs[:, 4:]  # F P
+        covs[:, :, :4] += covs[:, :, 4:]  # (F P) F^T
+        covs[:, DIAGONAL_8, DIAGONAL_8] += variance
         return means, covs
 
     def project(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One track's predicted measurement (cx, cy, a, h) and its covariance."""
-        return mean[:4], self._projected_cov(mean[None], cov[None])[0]
+        return mean[:4], self.projected_cov(mean[None], cov[None])[0]
 
-    def _projected_cov(self, means: np.ndarray, covs: np.ndarray) -> np.ndarray:
-        h = means[:, 3]
-        std = np.stack([self.std_position * h, self.std_position * h, np.full_like(h, 1e-1),
-                        self.std_position * h], axis=1)
+    def projected_cov(self, means: np.ndarray, covs: np.ndarray) -> np.ndarray:
+        """(A, 4, 4) covariances of A tracks' predicted measurements (with measurement noise)."""
         projected_cov = covs[:, :4, :4].copy()
-        projected_cov[:, np.arange(4), np.arange(4)] += np.square(std)
+        variance = self._variance(means[:, 3], self.measurement_noise)
+        projected_cov[:, DIAGONAL_4, DIAGONAL_4] += variance
         return projected_cov
 
-    def update(self, means: np.ndarray, covs: np.ndarray, measurements: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """Correct M tracks with their (M, 4) matched (cx, cy, a, h) boxes, batched."""
+    def update(self, means: np.ndarray, covs: np.ndarray, measurements: np.ndarray,
+               projected_cov: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Correct M tracks with their (M, 4) matched (cx, cy, a, h) boxes, batched.
+
+        ``projected_cov``: their :meth:`projected_cov` if known (the tracker computes it once
+        a frame, for the gate and this update).
+        """
         if means.ndim == 1:
             mean, cov = self.update(means[None], covs[None], measurements[None])
             return mean[0], cov[0]
-        projected_cov = self._projected_cov(means, covs)
+        if projected_cov is None:
+            projected_cov = self.projected_cov(means, covs)
         cross = covs[:, :, :4]  # cov @ H.T with H = [I 0]
         gain = np.transpose(np.linalg.solve(projected_cov, np.transpose(cross, (0, 2, 1))),
                             (0, 2, 1))  # (M, 8, 4)
@@ -108,72 +132,94 @@ class KalmanFilter:
         covs = covs - gain @ projected_cov @ np.transpose(gain, (0, 2, 1))
         return means, covs
 
-    def gating_matrix(self, means: np.ndarray, covs: np.ndarray,
-                      measurements: np.ndarray) -> np.ndarray:
+    def gating_matrix(self, means: np.ndarray, covs: np.ndarray, measurements: np.ndarray,
+                      projected_cov: np.ndarray | None = None) -> np.ndarray:
         """(A, N) squared Mahalanobis distances of N (cx, cy, a, h) boxes to A tracks.
 
-        Batched over tracks (one NumPy solve per frame, not one per track).
+        Batched over tracks (one NumPy solve per frame, not one per track); ``projected_cov``
+        as in :meth:`update`.
         """
-        projected = means[:, :4]
-        projected_cov = self._projected_cov(means, covs)
-        d = measurements[None, :, :] - projected[:, None, :]  # (A, N, 4)
+        if projected_cov is None:
+            projected_cov = self.projected_cov(means, covs)
+        d = measurements[None, :, :] - means[:, None, :4]  # (A, N, 4)
         solved = np.linalg.solve(projected_cov, np.transpose(d, (0, 2, 1)))  # (A, 4, N)
         return np.einsum("ani,ain->an", d, solved)
 
 
 def xywh_to_xyah(boxes: np.ndarray) -> np.ndarray:
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-    x, y, w, h = boxes.T
-    return np.stack([x + w / 2, y + h / 2, w / h, h], axis=1)
+    wh = boxes[:, 2:]
+    return np.concatenate([boxes[:, :2] + wh / 2, wh[:, :1] / wh[:, 1:], wh[:, 1:]], axis=1)
 
 
 def xyah_to_xywh(states: np.ndarray) -> np.ndarray:
     """(..., >=4) Kalman states -> (..., 4) x, y, w, h boxes."""
-    cx, cy, a, h = (states[..., k] for k in range(4))
-    w = a * h
-    return np.stack([cx - w / 2, cy - h / 2, w, h], axis=-1)
+    h = states[..., 3:4]
+    wh = np.concatenate([states[..., 2:3] * h, h], axis=-1)
+    return np.concatenate([states[..., :2] - wh / 2, wh], axis=-1)
 
 
 # --------------------------------------------------------------------------- tracks
 
 
 @dataclass
-class Track:
-    """One agent: its Kalman state, its latest feature and its last T encoded observations.
+class TrackState:
+    """Every track as one row of these arrays, in birth order (a struct of arrays): a frame
+    is then a few array operations over all tracks, never a loop over track objects.
 
-    ``history`` holds the head's projections of the last ``memory`` features, most recent
-    first, in a fixed (memory, H) array shifted on each hit: the LSTM input of all tracks
-    is then one ``np.stack`` per frame, and no feature is projected twice.
+    ``history`` holds the head's projections of each track's last T features, most recent
+    first, shifted on each hit: the LSTM input of a frame is one gather, and no feature is
+    projected twice (for a bf16 LSTM, as bf16 bit patterns: see
+    :meth:`Tracker._frame_appearance`). ``latest`` is read for young tracks only, so the
+    msdoas variant stops updating it once a track is mature. Without appearance ``latest``
+    has width 0; without a head, ``history``.
     """
 
+    ids: np.ndarray  # (A,) track ids
+    mean: np.ndarray  # (A, 8) Kalman means
+    cov: np.ndarray  # (A, 8, 8) Kalman covariances
+    latest: np.ndarray  # (A, D) float32 latest features
+    history: np.ndarray  # (A, T, H) projections of the last T features (float32, or bf16 bits)
+    observed: np.ndarray  # (A,) features seen
+    streak: np.ndarray  # (A,) consecutive matches up to the last frame
+    since_update: np.ndarray  # (A,) frames since the last match
+    confirmed: np.ndarray  # (A,) bool: reported
+    score: np.ndarray  # (A,) score of the last matched detection
+
+    @classmethod
+    def empty(cls, memory: int) -> "TrackState":
+        count = np.zeros(0, np.int64)
+        return cls(count, np.zeros((0, 8)), np.zeros((0, 8, 8)), np.zeros((0, 0), np.float32),
+                   np.zeros((0, memory, 0), np.float32), count, count, count,
+                   np.zeros(0, bool), np.zeros(0))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def select(self, keep: np.ndarray) -> "TrackState":
+        return TrackState(*(getattr(self, f.name)[keep] for f in fields(self)))
+
+    def extend(self, new: "TrackState") -> "TrackState":
+        """These tracks, then ``new``'s (with none yet, the new rows set the widths)."""
+        if not len(self):
+            return new
+        return TrackState(*(np.concatenate([getattr(self, f.name), getattr(new, f.name)])
+                            for f in fields(self)))
+
+
+@dataclass(frozen=True)
+class Track:
+    """One track as seen from outside (row ``row`` of the tracker's :class:`TrackState`)."""
+
+    row: int
     track_id: int
-    mean: np.ndarray
-    cov: np.ndarray
+    observed: int
     memory: int
-    latest: np.ndarray | None = None
-    history: np.ndarray | None = None
-    observed: int = 0
-    hits: int = 1
-    streak: int = 1
-    since_update: int = 0
-    confirmed: bool = False
-    score: float = 1.0
 
     @property
     def mature(self) -> bool:
         """Has T observations: the multi-shot DoAS applies (else the single-shot one)."""
         return self.observed >= self.memory
-
-    def remember(self, feature: np.ndarray | None, encoded: np.ndarray | None) -> None:
-        if feature is None:
-            return
-        self.latest = feature
-        self.observed += 1
-        if encoded is not None:
-            if self.history is None:
-                self.history = np.zeros((self.memory, len(encoded)), np.float32)
-            self.history[1:] = self.history[:-1]
-            self.history[0] = encoded
 
 
 @dataclass(frozen=True)
@@ -199,20 +245,29 @@ class TrackerSettings:
 def associate(cost: np.ndarray, max_cost: float) -> tuple[list[tuple[int, int]], list[int],
                                                           list[int]]:
     """Minimum-cost one-to-one matches with ``cost <= max_cost`` (inf = forbidden)."""
+    rows, cols, left_rows, left_cols = assign(cost, max_cost)
+    return list(zip(rows.tolist(), cols.tolist())), left_rows.tolist(), left_cols.tolist()
+
+
+def assign(cost: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                       np.ndarray]:
+    """:func:`associate` as index arrays (what the tracker indexes with): matched rows, their
+    columns, rows left and columns left."""
     n_rows, n_cols = cost.shape
-    if n_rows == 0 or n_cols == 0:
-        return [], list(range(n_rows)), list(range(n_cols))
-    bounded = np.where(np.isfinite(cost), cost, 1e6)
-    rows, cols = linear_sum_assignment(bounded)
-    matches = [(r, c) for r, c in zip(rows, cols) if bounded[r, c] <= max_cost]
-    matched_rows = {r for r, _ in matches}
-    matched_cols = {c for _, c in matches}
-    return (matches, [r for r in range(n_rows) if r not in matched_rows],
-            [c for c in range(n_cols) if c not in matched_cols])
+    rows = cols = np.zeros(0, np.intp)
+    if n_rows and n_cols:
+        bounded = np.where(np.isfinite(cost), cost, 1e6)
+        rows, cols = linear_sum_assignment(bounded)
+        kept = bounded[rows, cols] <= max_cost
+        rows, cols = rows[kept], cols[kept]
+    left_rows, left_cols = np.ones(n_rows, bool), np.ones(n_cols, bool)
+    left_rows[rows] = False
+    left_cols[cols] = False
+    return rows, cols, np.flatnonzero(left_rows), np.flatnonzero(left_cols)
 
 
 class Tracker:
-    """``update(frame, boxes, scores, features) -> [(track_id, box, score)]`` per frame."""
+    """``update(boxes, scores, features) -> [(track_id, box, score)]`` per frame."""
 
     def __init__(self, settings: TrackerSettings, variant: str = "msdoas", head=None,
                  memory: int = 15) -> None:
@@ -225,7 +280,7 @@ class Tracker:
         self.head = head
         self.memory = memory
         self.kalman = KalmanFilter()
-        self.tracks: list[Track] = []
+        self.state = TrackState.empty(memory)
         self.next_id = 1
         self.encoder = head
         if head is not None:  # torch only for the MS-DoAS head: the others start faster
@@ -240,6 +295,13 @@ class Tracker:
                 # 2.5x faster (AMX). The contrast layer stays fp32.
                 self.encoder = copy.deepcopy(head).to(torch.bfloat16)
 
+    @property
+    def tracks(self) -> list[Track]:
+        """The live tracks, in birth order."""
+        state = self.state
+        return [Track(row, track_id, observed, self.memory) for row, (track_id, observed)
+                in enumerate(zip(state.ids.tolist(), state.observed.tolist()))]
+
     # ---------------------------------------------------------------- appearance
     def encode(self, features: np.ndarray) -> np.ndarray | None:
         """The head's projection of each detection feature (once per detection)."""
@@ -249,53 +311,96 @@ class Tracker:
         with torch.inference_mode():
             return self.head.project(torch.from_numpy(features)).numpy()
 
-    def appearance(self, tracks: list[Track], features: np.ndarray,
+    def appearance(self, tracks: Sequence[Track], features: np.ndarray,
                    encoded: np.ndarray | None, feasible: np.ndarray | None = None
                    ) -> np.ndarray:
-        """(len(tracks), n) DoAS of each track against each detection feature.
+        """(len(tracks), n) DoAS of each track against each detection feature (see
+        :meth:`_similarity`)."""
+        rows, cols = np.array([t.row for t in tracks], np.intp), np.arange(len(features))
+        if encoded is None:
+            return self._similarity(rows, cols, features, None, feasible)
+        import torch
+        with torch.inference_mode():
+            return self._similarity(rows, cols, features, encoded, feasible)
+
+    def _frame_appearance(self, features: np.ndarray, high: np.ndarray, feasible: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray | None]:
+        """This frame's DoAS of every track against the high-score detections, and the
+        detections' entries for the track histories (msdoas; else None).
+
+        A history keeps a bf16 LSTM's inputs as their bf16 bit patterns in int16 (NumPy has
+        no bfloat16): each projection is rounded once, not in each of T frames, and a
+        frame's LSTM input is a gather of half the bytes, not a conversion.
+        """
+        rows = np.arange(len(self.state))
+        if self.variant != "msdoas" or not len(features):
+            return self._similarity(rows, high, features, None, feasible), None
+        import torch
+        with torch.inference_mode():  # once for the frame's torch work
+            encoded = self.encode(features)
+            entries = encoded
+            if self.encoder.lstm.weight_ih_l0.dtype == torch.bfloat16:
+                entries = torch.from_numpy(encoded).to(torch.bfloat16).view(torch.int16)
+                entries = entries.numpy()
+            return self._similarity(rows, high, features, encoded, feasible), entries
+
+    def _similarity(self, rows: np.ndarray, cols: np.ndarray, features: np.ndarray,
+                    encoded: np.ndarray | None, feasible: np.ndarray | None) -> np.ndarray:
+        """(len(rows), len(cols)) DoAS of the tracks ``rows`` against the detections ``cols``
+        (rows of ``features`` and of their projections ``encoded``).
 
         With a ``feasible`` mask (pairs inside the gate), only those pairs are scored and
         only tracks with one are encoded: the others cost infinity whatever they look like.
         """
-        n = len(features)
-        similarity = np.zeros((len(tracks), n))
-        if not tracks or n == 0:
+        similarity = np.zeros((len(rows), len(cols)))
+        if not len(rows) or not len(cols):
             return similarity
-        needed = feasible.any(axis=1) if feasible is not None else np.ones(len(tracks), bool)
-        mature = needed & np.array([self.variant == "msdoas" and t.mature for t in tracks])
+        needed = feasible.any(axis=1) if feasible is not None else np.ones(len(rows), bool)
+        mature = needed & (self.variant == "msdoas") & (self.state.observed[rows] >= self.memory)
         young = np.flatnonzero(needed & ~mature)
         if len(young):
-            latest = np.stack([tracks[k].latest for k in young])
-            similarity[young] = single_shot_doas_matrix(latest, features)
+            similarity[young] = single_shot_doas_matrix(self.state.latest[rows[young]],
+                                                        features[cols])
         if mature.any():
             import torch
-            rows = np.flatnonzero(mature)
+            agent = np.flatnonzero(mature)
+            history = self.state.history
             # Pad the batch to a multiple of 8 tracks: oneDNN builds a kernel per shape, and
             # a new one for each track count would cost more than the padding rows.
-            padded = np.zeros((-(-len(rows) // 8) * 8, *tracks[rows[0]].history.shape),
-                              np.float32)
-            padded[:len(rows)] = np.stack([tracks[k].history for k in rows])
-            with torch.inference_mode():
-                history = torch.from_numpy(padded).to(next(self.encoder.parameters()).dtype)
-                agents = self.encoder.encode_projected(history)[:len(rows)].float()
-                p = torch.from_numpy(encoded)
-                if feasible is None:
-                    similarity[rows] = self.head.doas_matrix_projected(p, agents).numpy()
-                else:
-                    pair_rows, pair_cols = np.nonzero(feasible[rows])
-                    similarity[rows[pair_rows], pair_cols] = self.head.doas_projected(
-                        p[pair_cols], agents[pair_rows]).numpy()
+            padded = np.zeros((-(-len(agent) // 8) * 8, *history.shape[1:]), history.dtype)
+            np.take(history, rows[agent], axis=0, out=padded[:len(agent)])
+            batch = torch.from_numpy(padded)
+            if batch.dtype == torch.int16:
+                batch = batch.view(torch.bfloat16)
+            agents = self.encoder.encode_projected(
+                batch.to(self.encoder.lstm.weight_ih_l0.dtype))
+            if feasible is None:
+                similarity[agent] = self.head.doas_matrix_projected(
+                    torch.from_numpy(encoded[cols]), agents[:len(agent)].float()).numpy()
+            else:
+                pair_rows, pair_cols = np.nonzero(feasible[agent])
+                similarity[agent[pair_rows], pair_cols] = self.head.doas_projected(
+                    torch.from_numpy(encoded[cols[pair_cols]]),
+                    agents[torch.from_numpy(pair_rows)].float()).numpy()
         return similarity
 
     # ---------------------------------------------------------------- loop
     def update(self, boxes: np.ndarray, scores: np.ndarray,
                features: np.ndarray | None = None) -> list[tuple[int, np.ndarray, float]]:
+        """One frame's detections in, its reported tracks out as (id, x y w h box, score)."""
+        ids, shown, shown_scores = self.step(boxes, scores, features)
+        return list(zip(ids.tolist(), shown, shown_scores.tolist()))
+
+    def step(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`update` as arrays: (R,) ids, (R, 4) boxes and (R,) scores."""
         s = self.settings
         boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
         scores = np.asarray(scores, np.float64).reshape(-1)
-        bad = ~(np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
-                & np.isfinite(scores))
-        if bad.any() or len(scores) != len(boxes):
+        if not (len(scores) == len(boxes) and np.isfinite(scores).all()
+                and np.isfinite(boxes).all() and (boxes[:, 2:] > 0).all()):
+            bad = ~(np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
+                    & np.isfinite(scores))
             raise ValueError(f"detection {int(np.argmax(bad))} of this frame has a box "
                              f"{boxes[np.argmax(bad)].tolist()} / score that is not finite or "
                              "not positive in size (or boxes and scores differ in length); "
@@ -306,85 +411,99 @@ class Tracker:
         if not appearance:
             features = np.zeros((len(boxes), 0), np.float32)
         features = np.ascontiguousarray(features, np.float32)
-        tracks = self.tracks
-        if tracks:
-            means, covs = self.kalman.predict(np.stack([t.mean for t in tracks]),
-                                              np.stack([t.cov for t in tracks]))
-            for k, track in enumerate(tracks):
-                track.mean, track.cov = means[k], covs[k]
-        else:
-            means, covs = np.zeros((0, 8)), np.zeros((0, 8, 8))
+        state = self.state
+        projected_cov = None
+        if len(state):
+            state.mean, state.cov = self.kalman.predict(state.mean, state.cov)
+            projected_cov = self.kalman.projected_cov(state.mean, state.cov)
         high = np.flatnonzero(scores >= s.high_score)
         low = np.flatnonzero((scores >= s.low_score) & (scores < s.high_score))
-        encoded = self.encode(features) if appearance else None
+        measured = xywh_to_xyah(boxes)
 
-        track_boxes = xyah_to_xywh(means)
-        overlap = iou(track_boxes, boxes[high])
+        track_boxes = xyah_to_xywh(state.mean)
+        overlaps = iou(track_boxes, boxes)  # both stages' IoU in one go
+        overlap = overlaps[:, high]
         feasible = overlap >= s.min_iou
-        if s.gating and len(high) and tracks:
-            feasible &= self.kalman.gating_matrix(means, covs,
-                                                  xywh_to_xyah(boxes[high])) <= CHI2_95_4DOF
+        if s.gating and len(high) and len(state):
+            feasible &= self.kalman.gating_matrix(state.mean, state.cov, measured[high],
+                                                  projected_cov) <= CHI2_95_4DOF
+        entries = None
         if appearance:
-            similarity = self.appearance(tracks, features[high],
-                                         None if encoded is None else encoded[high], feasible)
+            similarity, entries = self._frame_appearance(features, high, feasible)
             w = s.appearance_weight
             cost = w * (1 - similarity) + (1 - w) * (1 - overlap)
         else:
             cost = 1 - overlap
-        cost = np.where(feasible, cost, np.inf)
-        matches, left_tracks, left_high = associate(cost, s.max_cost)
-        hits = [(k, high[j]) for k, j in matches]
+        hit_rows, hit_cols, left_tracks, left_high = assign(np.where(feasible, cost, np.inf),
+                                                            s.max_cost)
+        hit_dets = high[hit_cols]
 
         # Second stage: leftover tracks against low-score detections, by IoU only.
-        low_overlap = iou(track_boxes[left_tracks], boxes[low])
-        low_cost = np.where(low_overlap >= s.iou_threshold, 1 - low_overlap, np.inf)
-        low_matches, still_left, _ = associate(low_cost, 1 - s.iou_threshold)
-        hits += [(left_tracks[k], low[j]) for k, j in low_matches]
-        self._hit(hits, boxes, scores, features if appearance else None, encoded)
-        for k in still_left:
-            tracks[left_tracks[k]].since_update += 1
-            tracks[left_tracks[k]].streak = 0
+        still_left = left_tracks
+        if len(left_tracks) and len(low):
+            low_overlap = overlaps[left_tracks][:, low]
+            low_cost = np.where(low_overlap >= s.iou_threshold, 1 - low_overlap, np.inf)
+            low_rows, low_cols, low_left, _ = assign(low_cost, 1 - s.iou_threshold)
+            hit_rows = np.concatenate([hit_rows, left_tracks[low_rows]])
+            hit_dets = np.concatenate([hit_dets, low[low_cols]])
+            still_left = left_tracks[low_left]
+        if len(hit_rows):
+            self._hit(hit_rows, hit_dets, measured, projected_cov, scores,
+                      features if appearance else None, entries)
+        state.since_update[still_left] += 1
+        state.streak[still_left] = 0
 
-        for j in left_high:
-            d = high[j]
-            self._birth(boxes[d], scores[d], features[d] if appearance else None,
-                        None if encoded is None else encoded[d])
-        self.tracks = [t for t in self.tracks
-                       if t.since_update <= s.max_age and (t.confirmed or t.since_update == 0)]
-        shown = [t for t in self.tracks if t.confirmed and t.since_update == 0]
-        shown_boxes = xyah_to_xywh(np.stack([t.mean for t in shown])) if shown else []
-        return [(t.track_id, box, t.score) for t, box in zip(shown, shown_boxes)]
+        if len(left_high):
+            state = state.extend(self._births(high[left_high], measured, scores,
+                                              features, entries, appearance))
+        keep = (state.since_update <= s.max_age) & (state.confirmed | (state.since_update == 0))
+        if not keep.all():
+            state = state.select(keep)
+        self.state = state
+        shown = state.confirmed & (state.since_update == 0)
+        return state.ids[shown], xyah_to_xywh(state.mean[shown]), state.score[shown]
 
-    def _hit(self, hits: list[tuple[int, int]], boxes: np.ndarray, scores: np.ndarray,
-             features: np.ndarray | None, encoded: np.ndarray | None) -> None:
-        """Kalman-correct every matched track in one batched update, then remember."""
-        if not hits:
-            return
-        rows = [k for k, _ in hits]
-        dets = np.array([d for _, d in hits])
-        means, covs = self.kalman.update(np.stack([self.tracks[k].mean for k in rows]),
-                                         np.stack([self.tracks[k].cov for k in rows]),
-                                         xywh_to_xyah(boxes[dets]))
-        for m, (k, d) in enumerate(hits):
-            track = self.tracks[k]
-            track.mean, track.cov = means[m], covs[m]
-            track.remember(None if features is None else features[d],
-                           None if encoded is None else encoded[d])
-            track.hits += 1
-            track.streak += 1
-            track.since_update = 0
-            track.score = float(scores[d])
-            if track.streak >= self.settings.min_hits:
-                track.confirmed = True
+    def _hit(self, rows: np.ndarray, dets: np.ndarray, measured: np.ndarray,
+             projected_cov: np.ndarray, scores: np.ndarray, features: np.ndarray | None,
+             entries: np.ndarray | None) -> None:
+        """Kalman-correct the matched tracks ``rows`` with detections ``dets``, batched, and
+        remember the detections' features (and history entries, for the msdoas LSTM)."""
+        state = self.state
+        state.mean[rows], state.cov[rows] = self.kalman.update(
+            state.mean[rows], state.cov[rows], measured[dets], projected_cov[rows])
+        if features is not None:
+            state.observed[rows] += 1
+            if entries is None:
+                state.latest[rows] = features[dets]
+            else:
+                # Only young tracks read their latest feature here: copy it for those (rarely
+                # any), not 1000 floats per match and frame.
+                young = state.observed[rows] < self.memory
+                state.latest[rows[young]] = features[dets[young]]
+                state.history[rows, 1:] = state.history[rows, :-1]
+                state.history[rows, 0] = entries[dets]
+        state.streak[rows] += 1
+        state.since_update[rows] = 0
+        state.score[rows] = scores[dets]
+        state.confirmed[rows] |= state.streak[rows] >= self.settings.min_hits
 
-    def _birth(self, box: np.ndarray, score: float, feature: np.ndarray | None,
-               encoded: np.ndarray | None) -> None:
-        mean, cov = self.kalman.initiate(xywh_to_xyah(box)[0])
-        track = Track(track_id=self.next_id, mean=mean, cov=cov, memory=self.memory,
-                      score=float(score), confirmed=self.settings.min_hits <= 1)
-        track.remember(feature, encoded)
-        self.next_id += 1
-        self.tracks.append(track)
+    def _births(self, dets: np.ndarray, measured: np.ndarray, scores: np.ndarray,
+                features: np.ndarray, entries: np.ndarray | None, appearance: bool
+                ) -> TrackState:
+        """New tentative tracks at detections ``dets`` (confirmed at once if min_hits <= 1)."""
+        n = len(dets)
+        mean, cov = self.kalman.initiate(measured[dets])
+        if entries is None:
+            history = np.zeros((n, self.memory, 0), np.float32)
+        else:
+            history = np.zeros((n, self.memory, entries.shape[1]), entries.dtype)
+            history[:, 0] = entries[dets]
+        ids = np.arange(self.next_id, self.next_id + n)
+        self.next_id += n
+        return TrackState(ids, mean, cov, features[dets], history,
+                          np.full(n, int(appearance)), np.ones(n, np.int64),
+                          np.zeros(n, np.int64), np.full(n, self.settings.min_hits <= 1),
+                          scores[dets])
 
 
 # --------------------------------------------------------------------------- sequences
@@ -399,19 +518,29 @@ def score_thresholds(section: dict[str, Any], detector: str | None) -> dict[str,
 
 def track_sequence(tracker: Tracker, det, features: np.ndarray | None, n_frames: int,
                    progress: bool = False, desc: str = "track"):
-    """Run ``tracker`` frame by frame; returns MOT results (frame, id, x, y, w, h, score)."""
+    """Run ``tracker`` frame by frame; returns MOT results (frame, id, x, y, w, h, score).
+
+    The detections are sorted by frame once (stable: a frame keeps its order), so that each
+    frame's boxes and features are slices, not copies.
+    """
     import pandas as pd
     from tqdm import tqdm
 
-    boxes = det[["x", "y", "w", "h"]].to_numpy(np.float64)
-    scores = det["score"].to_numpy(np.float64)
-    by_frame = det.groupby("frame").indices
-    rows = []
+    frame_of = det["frame"].to_numpy()
+    order = np.argsort(frame_of, kind="stable")
+    bounds = np.searchsorted(frame_of[order], np.arange(1, n_frames + 2))
+    boxes = det[["x", "y", "w", "h"]].to_numpy(np.float64)[order]
+    scores = det["score"].to_numpy(np.float64)[order]
+    if features is not None:
+        features = features[order]
+    out = [(np.zeros(0, np.int32), np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros(0))]
     for frame in tqdm(range(1, n_frames + 1), desc=desc, unit="frame", disable=not progress,
                       mininterval=2.0):
-        take = by_frame.get(frame, np.zeros(0, np.int64))
-        out = tracker.update(boxes[take], scores[take],
-                             None if features is None else features[take])
-        rows += [(frame, tid, *box, score) for tid, box, score in out]
-    return pd.DataFrame(rows, columns=["frame", "id", "x", "y", "w", "h", "score"]).astype(
-        {"frame": np.int32, "id": np.int32})
+        take = slice(bounds[frame - 1], bounds[frame])
+        ids, shown, shown_scores = tracker.step(boxes[take], scores[take],
+                                                None if features is None else features[take])
+        out.append((np.full(len(ids), frame, np.int32), ids, shown, shown_scores))
+    frames, ids, shown, shown_scores = (np.concatenate(parts) for parts in zip(*out))
+    return pd.DataFrame({"frame": frames, "id": ids.astype(np.int32), "x": shown[:, 0],
+                         "y": shown[:, 1], "w": shown[:, 2], "h": shown[:, 3],
+                         "score": shown_scores})
