@@ -52,6 +52,7 @@ embedding:               # the VGG11-based Siamese embedding (results/embedding/
   augment: true             # random flips and brightness/contrast jitter while training
   val_pairs: 2000           # balanced val pairs scored after each epoch (model selection)
   bf16: auto                # bf16 autocast (training and features): auto (where native), true, false
+  compile: auto             # torch.compile for features: auto (C++ compiler there, job >= 10 TFLOP), true, false
   inference_batch: 256
 
 tracklets:               # feature-tracklet sets I-V (results/tracklets/{TR,VAL,TS}{1..5}.parquet)

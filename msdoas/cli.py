@@ -125,7 +125,7 @@ def cmd_embed(args: argparse.Namespace) -> None:
 
     from msdoas.crops import read_crop_meta, read_crop_pixels
     from msdoas.embedding import (TrainSettings, embed, load_model, resolve_device, use_bf16,
-                                  write_features)
+                                  use_compile, write_features)
     settings = TrainSettings.from_config(json.loads(args.settings))
     device = resolve_device(args.device)
     model = load_model(args.model, device, expected=settings.arch)
@@ -135,11 +135,14 @@ def cmd_embed(args: argparse.Namespace) -> None:
     labels = np.array([split_of.get((s, int(i)), "") for s, i in zip(meta["seq"], meta["id"])])
     if (labels == "").any():
         raise SystemExit(f"{args.crops}: identities missing from {args.split}; rebuild it")
+    pixels = read_crop_pixels(args.crops)
     bf16 = use_bf16(settings.bf16, device)
-    features = embed(model, read_crop_pixels(args.crops), device, settings.inference_batch,
-                     bf16=bf16, progress=not args.quiet)
+    compiled = use_compile(settings.compile, device, len(pixels), settings.arch)
+    features = embed(model, pixels, device, settings.inference_batch, bf16=bf16,
+                     progress=not args.quiet, compiled=compiled)
     write_features(args.out, meta, labels, features)
-    log.info("%d features written to %s (bf16 %s)", len(meta), args.out, bf16)
+    log.info("%d features written to %s (bf16 %s, compiled %s)", len(meta), args.out, bf16,
+             compiled)
 
 
 def cmd_tracklets(args: argparse.Namespace) -> None:
@@ -264,7 +267,8 @@ def cmd_roc_figures(args: argparse.Namespace) -> None:
 def cmd_embed_detections(args: argparse.Namespace) -> None:
     from msdoas import mot
     from msdoas.detections import crop_all_copies, write_detection_features
-    from msdoas.embedding import TrainSettings, embed, load_model, resolve_device, use_bf16
+    from msdoas.embedding import (TrainSettings, embed, load_model, resolve_device, use_bf16,
+                                  use_compile)
     if len(args.out) != len(args.sequence_dirs):
         raise SystemExit("give one --out file per --sequence-dirs folder")
     settings = TrainSettings.from_config(json.loads(args.settings))
@@ -273,14 +277,15 @@ def cmd_embed_detections(args: argparse.Namespace) -> None:
     copies = [mot.load_sequence(d) for d in args.sequence_dirs]
     dets, pixels = crop_all_copies(copies, progress=not args.quiet)
     bf16 = use_bf16(settings.bf16, device)
+    compiled = use_compile(settings.compile, device, len(pixels), settings.arch)
     features = embed(model, pixels, device, settings.inference_batch, bf16=bf16,
-                     progress=not args.quiet)
+                     progress=not args.quiet, compiled=compiled)
     start = 0
     for det, out in zip(dets, args.out):
         write_detection_features(out, det, features[start:start + len(det)])
         start += len(det)
-    log.info("%s: %d detections of %d copies embedded (bf16 %s)", copies[0].base,
-             len(pixels), len(copies), bf16)
+    log.info("%s: %d detections of %d copies embedded (bf16 %s, compiled %s)", copies[0].base,
+             len(pixels), len(copies), bf16, compiled)
 
 
 def cmd_track(args: argparse.Namespace) -> None:
@@ -302,14 +307,17 @@ def cmd_track(args: argparse.Namespace) -> None:
             features = read_detection_features(args.detections, det)[keep]
         elif args.embedding is not None:  # by hand: embed this sequence's detections here
             from msdoas.crops import crops_by_frame
-            from msdoas.embedding import embed, load_model, resolve_device, use_bf16
+            from msdoas.embedding import (embed, load_model, resolve_device, use_bf16,
+                                          use_compile)
             device = resolve_device(args.device)
             kept = det[keep]  # only the detections the tracker will see, cut from det read once
             pixels = crops_by_frame(seq, kept["frame"].to_numpy(),
                                     kept[["x", "y", "w", "h"]].to_numpy(float),
                                     progress=not args.quiet, desc=f"det crops {seq.name}")
-            features = embed(load_model(args.embedding, device), pixels, device,
-                             bf16=use_bf16(args.bf16, device))
+            model = load_model(args.embedding, device)
+            features = embed(model, pixels, device, bf16=use_bf16(args.bf16, device),
+                             compiled=use_compile(args.compile, device, len(pixels),
+                                                  model.arch))
         else:
             raise SystemExit(f"the {args.variant} tracker needs --detections (features from "
                              "embed-detections) or --embedding (a model file)")
@@ -388,6 +396,12 @@ def cmd_benchmark_table(args: argparse.Namespace) -> None:
     table = write_table(args.dir, args.out_csv, args.out_md)
     log.info("%d rules, %d job records gathered into %s", len(table) - 1,
              int(table["jobs"].iloc[-1]) if len(table) else 0, args.out_csv)
+
+
+def _auto_or_bool(value: str) -> str | bool:
+    if value not in ("auto", "true", "false"):
+        raise argparse.ArgumentTypeError(f"{value!r}: give auto, true or false")
+    return value if value == "auto" else value == "true"
 
 
 def _threads_option(parser: argparse.ArgumentParser, default: int | None = None) -> None:
@@ -534,7 +548,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--head", type=Path, help="an MS-DoAS head, e.g. results/heads/TR5.pt")
     p.add_argument("--settings", required=True, help="the tracker section as JSON")
     p.add_argument("--memory", type=int, default=15, help="T: features kept per track")
-    p.add_argument("--bf16", default="auto", type=lambda v: v if v == "auto" else v == "true")
+    p.add_argument("--bf16", default="auto", type=_auto_or_bool,
+                   help="--embedding: embedding.bf16 (auto, true, false)")
+    p.add_argument("--compile", default="auto", type=_auto_or_bool,
+                   help="--embedding: embedding.compile (auto, true, false)")
     p.add_argument("--device", default="auto")
     _threads_option(p, default=1)
     p.add_argument("--out", type=Path, required=True)

@@ -19,10 +19,12 @@ from __future__ import annotations
 import copy
 import logging
 import math
+import os
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
@@ -92,13 +94,21 @@ class VGG11Embedding(nn.Module):
         nn.init.normal_(self.fc8.weight, std=0.3 / math.sqrt(arch.fc))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(self.normalise(images)))
+
+    @staticmethod
+    def normalise(images: torch.Tensor) -> torch.Tensor:
         x = images.float() * (1.0 / 255.0) if images.dtype == torch.uint8 else images
-        x = (x - 0.45) * 4.0
-        x = self.features(x).flatten(1)
-        # Under bf16 autocast the FC head (~1-3% of the FLOPs) stays in fp32: it cuts the
-        # bf16 feature error by a third.
-        with torch.autocast(x.device.type, enabled=False):
-            x = x.float()
+        return (x - 0.45) * 4.0
+
+    def head(self, conv_output: torch.Tensor) -> torch.Tensor:
+        """FC-6..FC-8 of the flattened conv output.
+
+        Under bf16 autocast this head (~1-6% of the FLOPs) stays in fp32: it cuts the bf16
+        feature error by a third.
+        """
+        with torch.autocast(conv_output.device.type, enabled=False):
+            x = conv_output.flatten(1).float()
             return self.fc8(self.relu(self.fc7(self.relu(self.fc6(x)))))
 
 
@@ -218,6 +228,7 @@ class TrainSettings:
     augment: bool = True
     val_pairs: int = 2000
     bf16: str | bool = "auto"
+    compile: str | bool = "auto"
     inference_batch: int = 256
 
     @classmethod
@@ -349,19 +360,81 @@ def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed:
 # --------------------------------------------------------------------------- inference
 
 
-@torch.no_grad()
+def compile_available(device: torch.device) -> bool:
+    """Whether torch.compile can build kernels here: a C++ compiler for the CPU, Triton for
+    CUDA."""
+    if device.type == "cuda":
+        import importlib.util
+        return importlib.util.find_spec("triton") is not None
+    return any(shutil.which(name) for name in (os.environ.get("CXX", ""), "g++", "c++",
+                                               "clang++") if name)
+
+
+COMPILE_WORTH_FLOPS = 10e12  # a job's forward FLOPs from which ``compile: auto`` compiles
+
+
+def use_compile(setting: str | bool, device: torch.device, crops: int,
+                arch: EmbeddingArch) -> bool:
+    """``compile: auto`` compiles where :func:`compile_available` says it can and the job is
+    large enough to repay compiling (seconds with a warm cache, tens without): from
+    :data:`COMPILE_WORTH_FLOPS` of forward work, about a minute of eager bf16 on two CPU
+    cores. The default net's jobs stay below it (42 MFLOP a crop), paper-size ones pass it
+    from about 4,000 crops (2.5 GFLOP a crop), where compiling gives 1.1-1.7x."""
+    if setting == "auto":
+        return compile_available(device) and crops * flops_per_crop(arch) >= COMPILE_WORTH_FLOPS
+    return bool(setting)
+
+
+def inference_forward(model: VGG11Embedding, bf16: bool, compiled: bool, batch: int,
+                       device: torch.device) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The forward pass ``embed`` calls on each batch.
+
+    Compiled: the conv part goes through torch.compile (inductor) with frozen weights, so
+    BatchNorm folds into the convolutions, ReLU fuses into them and the weights are packed
+    once for the CPU's matrix units (AMX / AVX512-bf16); weights are cast to bf16 once
+    instead of by autocast on every call. Batches are padded to ``batch`` so one kernel set
+    serves them all. With bf16 the FC head runs in bf16 too: compiling is for large nets,
+    whose FC-6/7 (4096 x 4096) are most of the weights and, in fp32, a sixth of the time
+    (features move by ~0.4%); eager keeps it in fp32, as in training.
+    """
+    if not compiled:
+        def eager(images: torch.Tensor) -> torch.Tensor:
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                return model(images)
+        return eager
+    dtype = torch.bfloat16 if bf16 else torch.float32
+    cast = copy.deepcopy(model).eval().to(dtype=dtype, memory_format=torch.channels_last)
+    conv = torch.compile(cast.features, dynamic=False, options={"freezing": True})
+
+    def compiled_forward(images: torch.Tensor) -> torch.Tensor:
+        count = len(images)
+        if count < batch:
+            pad = images.new_zeros((batch - count, *images.shape[1:]))
+            images = torch.cat([images, pad])
+        x = model.normalise(images).to(dtype).contiguous(memory_format=torch.channels_last)
+        x = conv(x)[:count].flatten(1)
+        return cast.fc8(cast.relu(cast.fc7(cast.relu(cast.fc6(x))))).float()
+    return compiled_forward
+
+
 def embed(model: VGG11Embedding, pixels: np.ndarray, device: torch.device, batch: int = 256,
-          bf16: bool = False, progress: bool = False) -> np.ndarray:
-    """Features of (n, 128, 64, 3) uint8 crops, in eval mode, batched."""
+          bf16: bool = False, progress: bool = False, compiled: bool = False) -> np.ndarray:
+    """Features of (n, 128, 64, 3) uint8 crops, in eval mode, batched.
+
+    ``compiled``: see :func:`inference_forward` (torch.compile; worth its few seconds of
+    compilation from a few thousand crops of the paper-size net on).
+    """
     model.eval()
     out = np.empty((len(pixels), FEATURE_DIM), np.float32)
-    for start in tqdm(range(0, len(pixels), batch), desc="embed", unit="batch",
-                      disable=not progress, mininterval=2.0):
-        images = _to_tensor(pixels[start:start + batch], device)
-        images = images.contiguous(memory_format=torch.channels_last)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            feats = model(images)
-        out[start:start + len(images)] = feats.float().cpu().numpy()
+    if len(pixels) == 0:
+        return out
+    forward = inference_forward(model, bf16, compiled, min(batch, len(pixels)), device)
+    with torch.inference_mode():
+        for start in tqdm(range(0, len(pixels), batch), desc="embed", unit="batch",
+                          disable=not progress, mininterval=2.0):
+            images = _to_tensor(pixels[start:start + batch], device)
+            images = images.contiguous(memory_format=torch.channels_last)
+            out[start:start + len(images)] = forward(images).float().cpu().numpy()
     return out
 
 

@@ -92,7 +92,7 @@ def by_base(refs: list[SequenceRef]) -> dict[str, SequenceRef]:
     return table
 
 
-_EMBEDDING_INFERENCE_KEYS = ("inference_batch",)
+_EMBEDDING_INFERENCE_KEYS = ("compile", "inference_batch")
 _EMBEDDING_ARCH_KEYS = ("width", "fc", "batch_norm")
 
 

@@ -37,6 +37,7 @@ embedding:
   augment: true
   val_pairs: 64
   bf16: auto
+  compile: false          # tests/test_embedding.py checks the compiled path once
   inference_batch: 256
 tracklets:
   T: 8

@@ -12,11 +12,11 @@ import torch
 
 from msdoas import mot
 from msdoas.crops import extract_crops
-from msdoas.embedding import (CropSet, EmbeddingArch, TrainSettings,
-                              VGG11Embedding, embed, fixed_val_pairs, flops_per_crop,
-                              layer_shapes, load_model, n2m_loss, pair_scores, read_features,
-                              sample_pairs, save_model, single_shot_doas, train_embedding,
-                              write_features)
+from msdoas.embedding import (CropSet, EmbeddingArch, TrainSettings, VGG11Embedding,
+                              compile_available, embed, fixed_val_pairs, flops_per_crop,
+                              inference_forward, layer_shapes, load_model, n2m_loss,
+                              pair_scores, read_features, sample_pairs, save_model,
+                              single_shot_doas, train_embedding, write_features)
 from msdoas.doas import single_shot_doas_matrix
 from msdoas.evaluation import max_accuracy
 from msdoas.modelio import ModelFileError, use_bf16
@@ -161,6 +161,18 @@ def test_bf16_features_agree_with_fp32(tiny_sets):
     per_crop = np.linalg.norm(bf16 - fp32, axis=1) / np.linalg.norm(fp32, axis=1)
     assert relative < 1e-2, (relative, per_crop.max())
     assert np.median(per_crop) < 1e-2
+    if not compile_available(torch.device("cpu")):
+        pytest.skip("no C++ compiler on PATH: torch.compile cannot build CPU kernels here")
+    # Compiled (BatchNorm folded, frozen weights): fp32 equals eager up to rounding, bf16 as
+    # close as eager bf16; 128 crops in batches of 48 exercise the padded last batch.
+    compiled = embed(model, pixels, torch.device("cpu"), batch=48, compiled=True)
+    assert np.linalg.norm(compiled - fp32) / np.linalg.norm(fp32) < 1e-4
+    forward = inference_forward(model, True, True, 48, torch.device("cpu"))
+    images = torch.from_numpy(pixels[:40]).permute(0, 3, 1, 2)
+    with torch.inference_mode():
+        first, again = forward(images).numpy(), forward(images).numpy()
+    np.testing.assert_array_equal(first, again)  # the same kernels give the same features
+    assert np.linalg.norm(first - fp32[:40]) / np.linalg.norm(fp32[:40]) < 1e-2
 
 
 def test_model_file_round_trip_and_clear_errors(tiny_model, tmp_path):
@@ -202,3 +214,18 @@ def test_features_parquet_schema(tmp_path):
     assert back_meta["split"].tolist() == ["train", "val"]
     assert back_meta["crop_index"].tolist() == [0, 1]
     assert len(pd.read_parquet(path)["feature"][0]) == 1000
+
+
+def test_compile_auto_compiles_only_where_it_can_and_pays(monkeypatch):
+    from msdoas import embedding
+    cpu = torch.device("cpu")
+    default = TrainSettings().arch
+    paper = EmbeddingArch(width=1.0, fc=4096, batch_norm=False)
+    monkeypatch.setattr(embedding, "compile_available", lambda device: True)
+    assert not embedding.use_compile("auto", cpu, 100_000, default)  # 4 TFLOP: not worth it
+    assert not embedding.use_compile("auto", cpu, 1_000, paper)
+    assert embedding.use_compile("auto", cpu, 10_000, paper)
+    assert embedding.use_compile(True, cpu, 1, default)
+    monkeypatch.setattr(embedding, "compile_available", lambda device: False)
+    assert not embedding.use_compile("auto", cpu, 10_000, paper)
+    assert not embedding.use_compile(False, cpu, 10_000, paper)

@@ -127,6 +127,7 @@ def test_small_run_then_incremental_rebuilds(small_run):
     # An inference-only setting rebuilds the crop and detection features (and what learns
     # from them) but not the model.
     assert dry_run_with("embedding", "inference_batch", 64) == from_embedding
+    assert dry_run_with("embedding", "compile", "auto") == from_embedding
     from_heads = {**heads, "track": 3, "mot_metrics": 1, **tracking}
     assert dry_run_with("tracklets", "N", 2) == {**tracklets, **from_heads,
                                                  "evaluate_single_shot": 5}

@@ -153,7 +153,7 @@ properties:
     type: object
     additionalProperties: false
     required: [width, fc, batch_norm, epochs, anchors_per_epoch, batch_size, lr, weight_decay,
-               max_frame_gap, margins, augment, val_pairs, bf16, inference_batch]
+               max_frame_gap, margins, augment, val_pairs, bf16, compile, inference_batch]
     properties:
       width: {description: "Conv channel multiplier (1.0 = paper, 64..512 channels).", type: number, exclusiveMinimum: 0, maximum: 4}
       fc: {description: "FC-6/FC-7 size (paper 4096); FC-8 gives 1000.", type: integer, minimum: 8, maximum: 16384}
@@ -173,6 +173,7 @@ properties:
       augment: {description: Random flips and photometric jitter in training., type: boolean}
       val_pairs: {description: Balanced val pairs scored each epoch., type: integer, minimum: 2}
       bf16: {description: "bf16 autocast for training and feature extraction: auto (where the CPU/GPU has it natively), true, false; weights, FC head and loss stay fp32.", enum: [auto, true, false]}
+      compile: {description: "torch.compile the conv part for feature extraction (frozen weights, BatchNorm folded, kernels fused for the CPU's AMX/AVX512 or the GPU): auto (where a C++ compiler, or Triton on CUDA, is there and a job's forward work reaches 10 TFLOP, so compiling pays: paper-size nets from ~4,000 crops, never the default net), true, false. Seconds of compilation per job; features differ from eager ones in rounding only (with bf16 the FC head is bf16 too, ~0.4%).", enum: [auto, true, false]}
       inference_batch: {description: Crops per inference batch., type: integer, minimum: 1, maximum: 65536}
   tracklets:
     description: The feature-tracklet sets of formulations I-V.
