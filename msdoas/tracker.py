@@ -171,8 +171,10 @@ class TrackState:
     first, shifted on each hit: the LSTM input of a frame is one gather, and no feature is
     projected twice (for a bf16 LSTM, as bf16 bit patterns: see
     :meth:`Tracker._frame_appearance`). ``latest`` is read for young tracks only, so the
-    msdoas variant stops updating it once a track is mature. Without appearance ``latest``
-    has width 0; without a head, ``history``.
+    msdoas variant stops updating it once a track is mature. ``agent`` keeps the LSTM's F(a)
+    of the current history while ``agent_fresh``: a track that was not matched keeps its
+    history, so it is not encoded again. Without appearance ``latest`` has width 0; without
+    a head, ``history`` and ``agent``.
     """
 
     ids: np.ndarray  # (A,) track ids
@@ -185,13 +187,16 @@ class TrackState:
     since_update: np.ndarray  # (A,) frames since the last match
     confirmed: np.ndarray  # (A,) bool: reported
     score: np.ndarray  # (A,) score of the last matched detection
+    agent: np.ndarray  # (A, H) float32 F(a) of the history, valid where agent_fresh
+    agent_fresh: np.ndarray  # (A,) bool
 
     @classmethod
     def empty(cls, memory: int) -> "TrackState":
         count = np.zeros(0, np.int64)
         return cls(count, np.zeros((0, 8)), np.zeros((0, 8, 8)), np.zeros((0, 0), np.float32),
                    np.zeros((0, memory, 0), np.float32), count, count, count,
-                   np.zeros(0, bool), np.zeros(0))
+                   np.zeros(0, bool), np.zeros(0), np.zeros((0, 0), np.float32),
+                   np.zeros(0, bool))
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -364,25 +369,36 @@ class Tracker:
         if mature.any():
             import torch
             agent = np.flatnonzero(mature)
-            history = self.state.history
-            # Pad the batch to a multiple of 8 tracks: oneDNN builds a kernel per shape, and
-            # a new one for each track count would cost more than the padding rows.
-            padded = np.zeros((-(-len(agent) // 8) * 8, *history.shape[1:]), history.dtype)
-            np.take(history, rows[agent], axis=0, out=padded[:len(agent)])
-            batch = torch.from_numpy(padded)
-            if batch.dtype == torch.int16:
-                batch = batch.view(torch.bfloat16)
-            agents = self.encoder.encode_projected(
-                batch.to(self.encoder.lstm.weight_ih_l0.dtype))
+            self._encode_stale(rows[agent])
+            agents = torch.from_numpy(self.state.agent[rows[agent]])
             if feasible is None:
                 similarity[agent] = self.head.doas_matrix_projected(
-                    torch.from_numpy(encoded[cols]), agents[:len(agent)].float()).numpy()
+                    torch.from_numpy(encoded[cols]), agents).numpy()
             else:
                 pair_rows, pair_cols = np.nonzero(feasible[agent])
                 similarity[agent[pair_rows], pair_cols] = self.head.doas_projected(
                     torch.from_numpy(encoded[cols[pair_cols]]),
-                    agents[torch.from_numpy(pair_rows)].float()).numpy()
+                    agents[torch.from_numpy(pair_rows)]).numpy()
         return similarity
+
+    def _encode_stale(self, rows: np.ndarray) -> None:
+        """F(a) of the tracks ``rows`` whose history changed since it was last encoded."""
+        import torch
+        state = self.state
+        stale = rows[~state.agent_fresh[rows]]
+        if not len(stale):
+            return
+        history = state.history
+        # Pad the batch to a multiple of 8 tracks: oneDNN builds a kernel per shape, and a
+        # new one for each track count would cost more than the padding rows.
+        padded = np.zeros((-(-len(stale) // 8) * 8, *history.shape[1:]), history.dtype)
+        np.take(history, stale, axis=0, out=padded[:len(stale)])
+        batch = torch.from_numpy(padded)
+        if batch.dtype == torch.int16:
+            batch = batch.view(torch.bfloat16)
+        agents = self.encoder.encode_projected(batch.to(self.encoder.lstm.weight_ih_l0.dtype))
+        state.agent[stale] = agents[:len(stale)].float().numpy()
+        state.agent_fresh[stale] = True
 
     # ---------------------------------------------------------------- loop
     def update(self, boxes: np.ndarray, scores: np.ndarray,
@@ -482,6 +498,7 @@ class Tracker:
                 state.latest[rows[young]] = features[dets[young]]
                 state.history[rows, 1:] = state.history[rows, :-1]
                 state.history[rows, 0] = entries[dets]
+                state.agent_fresh[rows] = False
         state.streak[rows] += 1
         state.since_update[rows] = 0
         state.score[rows] = scores[dets]
@@ -500,10 +517,11 @@ class Tracker:
             history[:, 0] = entries[dets]
         ids = np.arange(self.next_id, self.next_id + n)
         self.next_id += n
+        hidden = self.encoder.lstm.hidden_size if entries is not None else 0
         return TrackState(ids, mean, cov, features[dets], history,
                           np.full(n, int(appearance)), np.ones(n, np.int64),
                           np.zeros(n, np.int64), np.full(n, self.settings.min_hits <= 1),
-                          scores[dets])
+                          scores[dets], np.zeros((n, hidden), np.float32), np.zeros(n, bool))
 
 
 # --------------------------------------------------------------------------- sequences

@@ -126,6 +126,35 @@ def test_msdoas_variant_encodes_each_track_once_per_frame():
         Tracker(TrackerSettings(), "msdoas")
 
 
+def test_unchanged_histories_are_not_encoded_again():
+    torch.manual_seed(0)
+    head = CountingHead(HeadArch(feature_dim=8, hidden=4)).eval()
+    rng = np.random.default_rng(0)
+    tracker = Tracker(TrackerSettings(min_hits=1, gating=False, min_iou=0.0, bf16=False),
+                      "msdoas", head, memory=3)
+    boxes = np.array([[10.0, 10, 20, 50], [100.0, 10, 20, 50], [200.0, 10, 20, 50]])
+    for frame in range(4):
+        tracker.update(boxes + frame, np.full(3, 0.9), rng.normal(size=(3, 8)).astype(np.float32))
+    detections = rng.normal(size=(4, 8)).astype(np.float32)
+    encoded = tracker.encode(detections)
+    CountingHead.calls = []
+    first = tracker.appearance(tracker.tracks, detections, encoded)
+    again = tracker.appearance(tracker.tracks, detections, encoded)
+    assert CountingHead.calls == [8]  # the 3 tracks once (padded to 8), then from the cache
+    np.testing.assert_array_equal(first, again)
+    # A frame that sees only the first two people: the third keeps its history, and its
+    # cached F(a) is still what encoding that history gives.
+    tracker.update(boxes[:2] + 4, np.full(2, 0.9), rng.normal(size=(2, 8)).astype(np.float32))
+    state = tracker.state
+    np.testing.assert_array_equal(state.agent_fresh, [False, False, True])
+    with torch.no_grad():
+        fresh = head.encode_projected(torch.from_numpy(state.history[2:3])).numpy()
+    np.testing.assert_allclose(state.agent[2:3], fresh, rtol=1e-6, atol=1e-7)
+    CountingHead.calls = []
+    tracker.appearance(tracker.tracks, detections, encoded)
+    assert CountingHead.calls == [8]  # one batch for the two matched tracks
+
+
 @pytest.mark.parametrize("contrast", ["interaction", "concat"])
 def test_cached_projections_give_the_heads_own_doas(contrast):
     """The tracker keeps projected features and splits the FC layer; the DoAS it uses must
@@ -153,8 +182,10 @@ def test_cached_projections_give_the_heads_own_doas(contrast):
             want = head.doas(torch.from_numpy(detections),
                              history.unsqueeze(0).expand(5, -1, -1)).numpy()
         np.testing.assert_allclose(got[a], want, rtol=1e-4, atol=1e-5)
-    # The bf16 LSTM (where the CPU has it) stays within bf16 rounding of the fp32 values.
+    # The bf16 LSTM (where the CPU has it) stays within bf16 rounding of the fp32 values
+    # (the cached fp32 F(a) dropped, so that the bf16 copy encodes them again).
     tracker.encoder = copy.deepcopy(head).to(torch.bfloat16)
+    tracker.state.agent_fresh[:] = False
     rounded = tracker.appearance(tracks, detections, tracker.encode(detections))
     np.testing.assert_allclose(rounded, got, atol=0.03)
 
