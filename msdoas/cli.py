@@ -124,8 +124,8 @@ def cmd_embed(args: argparse.Namespace) -> None:
     import pandas as pd
 
     from msdoas.crops import read_crop_meta, read_crop_pixels
-    from msdoas.embedding import (TrainSettings, embed, load_model, resolve_device, use_bf16,
-                                  use_compile, write_features)
+    from msdoas.embedding import (TrainSettings, embed_with_settings, load_model,
+                                  resolve_device, write_features)
     settings = TrainSettings.from_config(json.loads(args.settings))
     device = resolve_device(args.device)
     model = load_model(args.model, device, expected=settings.arch)
@@ -135,11 +135,8 @@ def cmd_embed(args: argparse.Namespace) -> None:
     labels = np.array([split_of.get((s, int(i)), "") for s, i in zip(meta["seq"], meta["id"])])
     if (labels == "").any():
         raise SystemExit(f"{args.crops}: identities missing from {args.split}; rebuild it")
-    pixels = read_crop_pixels(args.crops)
-    bf16 = use_bf16(settings.bf16, device)
-    compiled = use_compile(settings.compile, device, len(pixels), settings.arch)
-    features = embed(model, pixels, device, settings.inference_batch, bf16=bf16,
-                     progress=not args.quiet, compiled=compiled)
+    features, bf16, compiled = embed_with_settings(model, read_crop_pixels(args.crops), device,
+                                                   settings, progress=not args.quiet)
     write_features(args.out, meta, labels, features)
     log.info("%d features written to %s (bf16 %s, compiled %s)", len(meta), args.out, bf16,
              compiled)
@@ -267,8 +264,7 @@ def cmd_roc_figures(args: argparse.Namespace) -> None:
 def cmd_embed_detections(args: argparse.Namespace) -> None:
     from msdoas import mot
     from msdoas.detections import crop_all_copies, write_detection_features
-    from msdoas.embedding import (TrainSettings, embed, load_model, resolve_device, use_bf16,
-                                  use_compile)
+    from msdoas.embedding import TrainSettings, embed_with_settings, load_model, resolve_device
     if len(args.out) != len(args.sequence_dirs):
         raise SystemExit("give one --out file per --sequence-dirs folder")
     settings = TrainSettings.from_config(json.loads(args.settings))
@@ -276,10 +272,8 @@ def cmd_embed_detections(args: argparse.Namespace) -> None:
     model = load_model(args.model, device, expected=settings.arch)
     copies = [mot.load_sequence(d) for d in args.sequence_dirs]
     dets, pixels = crop_all_copies(copies, progress=not args.quiet)
-    bf16 = use_bf16(settings.bf16, device)
-    compiled = use_compile(settings.compile, device, len(pixels), settings.arch)
-    features = embed(model, pixels, device, settings.inference_batch, bf16=bf16,
-                     progress=not args.quiet, compiled=compiled)
+    features, bf16, compiled = embed_with_settings(model, pixels, device, settings,
+                                                   progress=not args.quiet)
     start = 0
     for det, out in zip(dets, args.out):
         write_detection_features(out, det, features[start:start + len(det)])

@@ -108,8 +108,10 @@ class VGG11Embedding(nn.Module):
         feature error by a third.
         """
         with torch.autocast(conv_output.device.type, enabled=False):
-            x = conv_output.flatten(1).float()
-            return self.fc8(self.relu(self.fc7(self.relu(self.fc6(x)))))
+            return self.fc_layers(conv_output.flatten(1).float())
+
+    def fc_layers(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc8(self.relu(self.fc7(self.relu(self.fc6(x)))))
 
 
 def layer_shapes(model: VGG11Embedding) -> list[tuple[str, tuple[int, ...]]]:
@@ -412,9 +414,20 @@ def inference_forward(model: VGG11Embedding, bf16: bool, compiled: bool, batch: 
             pad = images.new_zeros((batch - count, *images.shape[1:]))
             images = torch.cat([images, pad])
         x = model.normalise(images).to(dtype).contiguous(memory_format=torch.channels_last)
-        x = conv(x)[:count].flatten(1)
-        return cast.fc8(cast.relu(cast.fc7(cast.relu(cast.fc6(x))))).float()
+        return cast.fc_layers(conv(x)[:count].flatten(1)).float()
     return compiled_forward
+
+
+def embed_with_settings(model: VGG11Embedding, pixels: np.ndarray, device: torch.device,
+                        settings: TrainSettings, progress: bool = False
+                        ) -> tuple[np.ndarray, bool, bool]:
+    """:func:`embed` as the ``embedding`` section asks (bf16, compile, inference_batch);
+    also returns whether bf16 and compilation were used."""
+    bf16 = use_bf16(settings.bf16, device)
+    compiled = use_compile(settings.compile, device, len(pixels), settings.arch)
+    features = embed(model, pixels, device, settings.inference_batch, bf16=bf16,
+                     progress=progress, compiled=compiled)
+    return features, bf16, compiled
 
 
 def embed(model: VGG11Embedding, pixels: np.ndarray, device: torch.device, batch: int = 256,

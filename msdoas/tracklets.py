@@ -44,7 +44,6 @@ gap0           int32                               f(x0) - f(x1) of positives wh
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from functools import lru_cache
 from itertools import combinations
@@ -59,8 +58,6 @@ import pyarrow.parquet as pq
 
 from msdoas.atomic import atomic_path
 from msdoas.errors import MsdoasError
-
-log = logging.getLogger(__name__)
 
 FORMULATIONS = (1, 2, 3, 4, 5)
 SET_SPLITS = {"TR": "train", "VAL": "val", "TS": "test"}
@@ -111,7 +108,6 @@ class CropIndex:
     crop_index: np.ndarray  # int64 row in the sequence's crops/features file
     frame: np.ndarray  # int32
     id: np.ndarray  # int32 gt id within the sequence
-    identity: np.ndarray  # int64 global identity code (seq, id)
     rank: np.ndarray  # int32 dense rank of each position's identity, 0..identities-1
     stride: int  # frames per row of the dense tables (the largest frame + 1)
     dense: np.ndarray  # int32 position of (rank * stride + frame), -1 where no crop
@@ -163,7 +159,7 @@ def build_index(crops: pd.DataFrame, split_table: pd.DataFrame, split: str) -> C
     frame_stop = np.cumsum(counts).astype(np.int32)
     return CropIndex(seq_names=seq_names, seq=seq,
                      crop_index=rows["crop_index"].to_numpy(np.int64)[order], frame=frame,
-                     id=rows["id"].to_numpy(np.int32)[order], identity=identity, rank=rank,
+                     id=rows["id"].to_numpy(np.int32)[order], rank=rank,
                      stride=stride, dense=dense, back_run=back_run.astype(np.int32),
                      rank_start=rank_start, rank_stop=rank_stop, frame_order=frame_order,
                      frame_start=(frame_stop - counts).astype(np.int32),
