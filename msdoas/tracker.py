@@ -15,7 +15,9 @@ Per frame:
    single-shot DoAS against their most recent feature (the paper's hint for young tracks).
    Pairs outside the Kalman gate (squared Mahalanobis distance of the box above the chi-square
    95% quantile, 4 dof) or with IoU below ``min_iou`` are forbidden; a match needs
-   ``cost <= max_cost``.
+   ``cost <= max_cost``. A pair that is the only feasible one of its track and of its
+   detection, and whose match the motion term alone decides (:func:`settled_pairs`), is not
+   scored: the matches are the same, and in most frames few tracks need the LSTM.
 3. Second stage: tracks left over against the low-score detections
    (``low_score <= score < high_score``) by IoU alone (``iou_threshold``), as ByteTrack does.
 4. Unmatched high-score detections start tentative tracks; a track is confirmed after
@@ -254,6 +256,23 @@ def associate(cost: np.ndarray, max_cost: float) -> tuple[list[tuple[int, int]],
     return list(zip(rows.tolist(), cols.tolist())), left_rows.tolist(), left_cols.tolist()
 
 
+def settled_pairs(feasible: np.ndarray, overlap: np.ndarray, appearance_weight: float,
+                  max_cost: float) -> np.ndarray:
+    """(A, N) bool: the feasible pairs whose match no appearance value can change.
+
+    Such a pair is the only feasible one of its track and of its detection, so the
+    assignment takes it if and only if its cost is within ``max_cost``; and that holds for
+    every DoAS in [0, 1] (the motion term alone is low enough: IoU >= 0.75 at the default
+    settings) or for none (it is too high even at DoAS 1). The cost
+    ``w (1 - DoAS) + (1 - w) (1 - IoU)`` rounds monotonically in the DoAS, so the bounds
+    computed here with the same operations hold for the rounded costs too.
+    """
+    lone = (feasible & (feasible.sum(axis=1, keepdims=True) == 1)
+            & (feasible.sum(axis=0, keepdims=True) == 1))
+    motion_cost = (1 - appearance_weight) * (1 - overlap)  # the cost at DoAS 1
+    return lone & ((appearance_weight * 1 + motion_cost <= max_cost) | (motion_cost > max_cost))
+
+
 def assign(cost: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                        np.ndarray]:
     """:func:`associate` as index arrays (what the tracker indexes with): matched rows, their
@@ -287,18 +306,18 @@ class Tracker:
         self.kalman = KalmanFilter()
         self.state = TrackState.empty(memory)
         self.next_id = 1
-        self.encoder = head
-        if head is not None:  # torch only for the MS-DoAS head: the others start faster
-            import copy
-
+        self.scorer = None
+        if head is not None and variant == "msdoas":
+            # torch only for the MS-DoAS head: the other variants start faster.
             import torch
 
+            from msdoas.head import HeadInference
             from msdoas.modelio import fast_float_mode, use_bf16
             fast_float_mode()
-            if use_bf16(settings.bf16, torch.device("cpu")):
-                # The LSTM over every track is most of a frame's work; in bf16 it runs
-                # 2.5x faster (AMX). The contrast layer stays fp32.
-                self.encoder = copy.deepcopy(head).to(torch.bfloat16)
+            # The LSTM over every track is most of a frame's work; in bf16 it runs 2.5x
+            # faster (AMX). The projection and the contrast layer stay fp32.
+            self.scorer = HeadInference(head, bf16=use_bf16(settings.bf16,
+                                                            torch.device("cpu")))
 
     @property
     def tracks(self) -> list[Track]:
@@ -310,11 +329,9 @@ class Tracker:
     # ---------------------------------------------------------------- appearance
     def encode(self, features: np.ndarray) -> np.ndarray | None:
         """The head's projection of each detection feature (once per detection)."""
-        if self.variant != "msdoas" or len(features) == 0:
+        if self.scorer is None or len(features) == 0:
             return None
-        import torch
-        with torch.inference_mode():
-            return self.head.project(torch.from_numpy(features)).numpy()
+        return self.scorer.project(features)
 
     def appearance(self, tracks: Sequence[Track], features: np.ndarray,
                    encoded: np.ndarray | None, feasible: np.ndarray | None = None
@@ -322,32 +339,23 @@ class Tracker:
         """(len(tracks), n) DoAS of each track against each detection feature (see
         :meth:`_similarity`)."""
         rows, cols = np.array([t.row for t in tracks], np.intp), np.arange(len(features))
-        if encoded is None:
-            return self._similarity(rows, cols, features, None, feasible)
-        import torch
-        with torch.inference_mode():
-            return self._similarity(rows, cols, features, encoded, feasible)
+        return self._similarity(rows, cols, features, encoded, feasible)
 
     def _frame_appearance(self, features: np.ndarray, high: np.ndarray, feasible: np.ndarray
                           ) -> tuple[np.ndarray, np.ndarray | None]:
         """This frame's DoAS of every track against the high-score detections, and the
         detections' entries for the track histories (msdoas; else None).
 
-        A history keeps a bf16 LSTM's inputs as their bf16 bit patterns in int16 (NumPy has
-        no bfloat16): each projection is rounded once, not in each of T frames, and a
-        frame's LSTM input is a gather of half the bytes, not a conversion.
+        A history keeps a bf16 LSTM's inputs as their bf16 bit patterns in int16 (see
+        :meth:`HeadInference.history_entries`): each projection is rounded once, not in
+        each of T frames, and a frame's LSTM input is a gather of half the bytes.
         """
         rows = np.arange(len(self.state))
-        if self.variant != "msdoas" or not len(features):
+        if self.scorer is None or not len(features):
             return self._similarity(rows, high, features, None, feasible), None
-        import torch
-        with torch.inference_mode():  # once for the frame's torch work
-            encoded = self.encode(features)
-            entries = encoded
-            if self.encoder.lstm.weight_ih_l0.dtype == torch.bfloat16:
-                entries = torch.from_numpy(encoded).to(torch.bfloat16).view(torch.int16)
-                entries = entries.numpy()
-            return self._similarity(rows, high, features, encoded, feasible), entries
+        encoded = self.encode(features)
+        entries = self.scorer.history_entries(encoded)
+        return self._similarity(rows, high, features, encoded, feasible), entries
 
     def _similarity(self, rows: np.ndarray, cols: np.ndarray, features: np.ndarray,
                     encoded: np.ndarray | None, feasible: np.ndarray | None) -> np.ndarray:
@@ -367,38 +375,24 @@ class Tracker:
             similarity[young] = single_shot_doas_matrix(self.state.latest[rows[young]],
                                                         features[cols])
         if mature.any():
-            import torch
             agent = np.flatnonzero(mature)
             self._encode_stale(rows[agent])
-            agents = torch.from_numpy(self.state.agent[rows[agent]])
+            agents = self.state.agent[rows[agent]]
             if feasible is None:
-                similarity[agent] = self.head.doas_matrix_projected(
-                    torch.from_numpy(encoded[cols]), agents).numpy()
+                similarity[agent] = self.scorer.doas_matrix(encoded[cols], agents)
             else:
                 pair_rows, pair_cols = np.nonzero(feasible[agent])
-                similarity[agent[pair_rows], pair_cols] = self.head.doas_projected(
-                    torch.from_numpy(encoded[cols[pair_cols]]),
-                    agents[torch.from_numpy(pair_rows)]).numpy()
+                similarity[agent[pair_rows], pair_cols] = self.scorer.pair_doas(
+                    encoded[cols[pair_cols]], agents[pair_rows])
         return similarity
 
     def _encode_stale(self, rows: np.ndarray) -> None:
         """F(a) of the tracks ``rows`` whose history changed since it was last encoded."""
-        import torch
         state = self.state
         stale = rows[~state.agent_fresh[rows]]
-        if not len(stale):
-            return
-        history = state.history
-        # Pad the batch to a multiple of 8 tracks: oneDNN builds a kernel per shape, and a
-        # new one for each track count would cost more than the padding rows.
-        padded = np.zeros((-(-len(stale) // 8) * 8, *history.shape[1:]), history.dtype)
-        np.take(history, stale, axis=0, out=padded[:len(stale)])
-        batch = torch.from_numpy(padded)
-        if batch.dtype == torch.int16:
-            batch = batch.view(torch.bfloat16)
-        agents = self.encoder.encode_projected(batch.to(self.encoder.lstm.weight_ih_l0.dtype))
-        state.agent[stale] = agents[:len(stale)].float().numpy()
-        state.agent_fresh[stale] = True
+        if len(stale):
+            state.agent[stale] = self.scorer.encode(state.history[stale])
+            state.agent_fresh[stale] = True
 
     # ---------------------------------------------------------------- loop
     def update(self, boxes: np.ndarray, scores: np.ndarray,
@@ -445,8 +439,11 @@ class Tracker:
                                                   projected_cov) <= CHI2_95_4DOF
         entries = None
         if appearance:
-            similarity, entries = self._frame_appearance(features, high, feasible)
             w = s.appearance_weight
+            # Pairs no DoAS could change are not scored (their DoAS stays 0, the worst
+            # case): same matches, and most frames then need few or no LSTM passes.
+            scored = feasible & ~settled_pairs(feasible, overlap, w, s.max_cost)
+            similarity, entries = self._frame_appearance(features, high, scored)
             cost = w * (1 - similarity) + (1 - w) * (1 - overlap)
         else:
             cost = 1 - overlap
@@ -517,7 +514,7 @@ class Tracker:
             history[:, 0] = entries[dets]
         ids = np.arange(self.next_id, self.next_id + n)
         self.next_id += n
-        hidden = self.encoder.lstm.hidden_size if entries is not None else 0
+        hidden = self.scorer.hidden_size if entries is not None else 0
         return TrackState(ids, mean, cov, features[dets], history,
                           np.full(n, int(appearance)), np.ones(n, np.int64),
                           np.zeros(n, np.int64), np.full(n, self.settings.min_hits <= 1),

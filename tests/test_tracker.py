@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from msdoas import metrics, mot
-from msdoas.head import HeadArch, MSDoASHead
-from msdoas.tracker import KalmanFilter, Tracker, TrackerSettings, associate, track_sequence
+from msdoas.head import HeadArch, HeadInference, MSDoASHead
+from msdoas.tracker import (KalmanFilter, Tracker, TrackerSettings, associate, settled_pairs,
+                            track_sequence)
 
 MOTMETRICS_DATA = os.path.join(os.path.dirname(motmetrics.__file__), "data")
 
@@ -101,34 +102,91 @@ def test_low_score_detections_only_continue_tracks():
     assert [t for t, _, _ in out] == [1]
 
 
-class CountingHead(MSDoASHead):
-    calls: list[int] = []
+@pytest.fixture
+def lstm_batches(monkeypatch) -> list[int]:
+    """The batch sizes (padded) of every tracking-time LSTM call, as they happen."""
+    batches: list[int] = []
+    encode = HeadInference.encode
 
-    def encode_projected(self, projected_history):
-        CountingHead.calls.append(projected_history.shape[0])
-        return super().encode_projected(projected_history)
+    def counted(self, histories):
+        batches.append(-(-len(histories) // 8) * 8)
+        return encode(self, histories)
+
+    monkeypatch.setattr(HeadInference, "encode", counted)
+    return batches
 
 
-def test_msdoas_variant_encodes_each_track_once_per_frame():
+def test_msdoas_variant_encodes_each_track_once_per_frame(lstm_batches):
     torch.manual_seed(0)
-    head = CountingHead(HeadArch(feature_dim=8, hidden=4)).eval()
+    head = MSDoASHead(HeadArch(feature_dim=8, hidden=4)).eval()
     truth = _walkers(30)
-    features = np.random.default_rng(0).normal(size=(len(truth), 8)).astype(np.float32)
+    features = np.random.default_rng(0).normal(0, 0.05, size=(len(truth), 8))
     features += truth["id"].to_numpy()[:, None] * 2.0  # identity-coloured features
-    CountingHead.calls = []
-    tracker = Tracker(TrackerSettings(min_hits=1), "msdoas", head, memory=5)
+    lstm_batches.clear()
+    # With appearance weight 0.9 > max_cost no pair is settled by motion alone (see
+    # settled_pairs): every mature track is scored in every frame.
+    settings = TrackerSettings(min_hits=1, appearance_weight=0.9, max_cost=0.85)
+    tracker = Tracker(settings, "msdoas", head, memory=5)
     track_sequence(tracker, truth, features, 30)
     # One batched LSTM call per frame once tracks have 5 observations, with every mature
     # track in it (3 people, padded to a batch of 8), never one call per pair.
-    assert CountingHead.calls and set(CountingHead.calls) == {8}
-    assert len(CountingHead.calls) <= 30
+    assert lstm_batches and set(lstm_batches) == {8}
+    assert len(lstm_batches) <= 30
     with pytest.raises(ValueError, match="needs a trained MS-DoAS head"):
         Tracker(TrackerSettings(), "msdoas")
 
 
-def test_unchanged_histories_are_not_encoded_again():
+def test_settled_pairs_are_the_lone_pairs_whose_cost_bound_decides():
+    feasible = np.array([[1, 0, 0, 0],
+                         [0, 1, 1, 0],
+                         [0, 0, 0, 1],
+                         [0, 0, 0, 0]], bool)
+    overlap = np.array([[0.9, 0.0, 0.0, 0.0],
+                        [0.0, 0.9, 0.9, 0.0],
+                        [0.0, 0.0, 0.0, 0.5],
+                        [0.0, 0.0, 0.0, 0.0]])
+    # w = 0.6, max_cost = 0.7: a lone pair is settled in at IoU >= 0.75 (0.6 + 0.4 * 0.25).
+    settled = settled_pairs(feasible, overlap, 0.6, 0.7)
+    np.testing.assert_array_equal(np.flatnonzero(settled), [0])  # row 1 has two pairs
+    # At IoU 0.5 the motion term is 0.2: decided by the DoAS, unless max_cost < 0.2 (out).
+    assert not settled[2, 3] and settled_pairs(feasible, overlap, 0.6, 0.15)[2, 3]
+    assert not settled_pairs(feasible, overlap, 0.9, 0.7).any()  # 0.9 + 0.1 (1 - IoU) > 0.7
+
+
+def test_skipping_settled_pairs_gives_the_same_tracks(monkeypatch, lstm_batches):
+    """The DoAS of a settled pair is never computed; scoring every pair must give the very
+    same tracks on a scene with crossings, a miss and a false alarm."""
     torch.manual_seed(0)
-    head = CountingHead(HeadArch(feature_dim=8, hidden=4)).eval()
+    head = MSDoASHead(HeadArch(feature_dim=8, hidden=4)).eval()
+    rng = np.random.default_rng(3)
+    truth = _walkers(60)
+    truth[["x", "y"]] += rng.normal(0, 2.0, size=(len(truth), 2))
+    clutter = pd.DataFrame({"frame": [30, 31], "id": [9, 9], "x": [205.0, 207.0],
+                            "y": [150.0, 151.0], "w": [40.0, 40.0], "h": [100.0, 100.0],
+                            "score": [0.8, 0.8]})
+    det = pd.concat([truth, clutter], ignore_index=True)
+    features = rng.normal(size=(len(det), 8)).astype(np.float32)
+    features += det["id"].to_numpy()[:, None] * 0.5
+    settings = TrackerSettings(min_hits=2, bf16=False)
+    skipping = track_sequence(Tracker(settings, "msdoas", head, memory=5), det, features, 60)
+    skipped_batches = sum(lstm_batches)
+    seen = []
+
+    def none_settled(feasible, overlap, weight, max_cost):
+        seen.append(int(settled_pairs(feasible, overlap, weight, max_cost).sum()))
+        return np.zeros_like(feasible)
+
+    monkeypatch.setattr("msdoas.tracker.settled_pairs", none_settled)
+    lstm_batches.clear()
+    scoring = track_sequence(Tracker(settings, "msdoas", head, memory=5), det, features, 60)
+    pd.testing.assert_frame_equal(skipping, scoring)
+    assert sum(seen) >= 30  # pairs were settled (39 of them here)
+    assert 0 < skipped_batches < sum(lstm_batches)  # and the LSTM still ran where needed
+
+
+def test_unchanged_histories_are_not_encoded_again(lstm_batches):
+    torch.manual_seed(0)
+    head = MSDoASHead(HeadArch(feature_dim=8, hidden=4)).eval()
     rng = np.random.default_rng(0)
     tracker = Tracker(TrackerSettings(min_hits=1, gating=False, min_iou=0.0, bf16=False),
                       "msdoas", head, memory=3)
@@ -137,10 +195,10 @@ def test_unchanged_histories_are_not_encoded_again():
         tracker.update(boxes + frame, np.full(3, 0.9), rng.normal(size=(3, 8)).astype(np.float32))
     detections = rng.normal(size=(4, 8)).astype(np.float32)
     encoded = tracker.encode(detections)
-    CountingHead.calls = []
+    lstm_batches.clear()
     first = tracker.appearance(tracker.tracks, detections, encoded)
     again = tracker.appearance(tracker.tracks, detections, encoded)
-    assert CountingHead.calls == [8]  # the 3 tracks once (padded to 8), then from the cache
+    assert lstm_batches == [8]  # the 3 tracks once (padded to 8), then from the cache
     np.testing.assert_array_equal(first, again)
     # A frame that sees only the first two people: the third keeps its history, and its
     # cached F(a) is still what encoding that history gives.
@@ -150,9 +208,9 @@ def test_unchanged_histories_are_not_encoded_again():
     with torch.no_grad():
         fresh = head.encode_projected(torch.from_numpy(state.history[2:3])).numpy()
     np.testing.assert_allclose(state.agent[2:3], fresh, rtol=1e-6, atol=1e-7)
-    CountingHead.calls = []
+    lstm_batches.clear()
     tracker.appearance(tracker.tracks, detections, encoded)
-    assert CountingHead.calls == [8]  # one batch for the two matched tracks
+    assert lstm_batches == [8]  # one batch for the two matched tracks
 
 
 @pytest.mark.parametrize("contrast", ["interaction", "concat"])
@@ -184,7 +242,7 @@ def test_cached_projections_give_the_heads_own_doas(contrast):
         np.testing.assert_allclose(got[a], want, rtol=1e-4, atol=1e-5)
     # The bf16 LSTM (where the CPU has it) stays within bf16 rounding of the fp32 values
     # (the cached fp32 F(a) dropped, so that the bf16 copy encodes them again).
-    tracker.encoder = copy.deepcopy(head).to(torch.bfloat16)
+    tracker.scorer = HeadInference(head, bf16=True)
     tracker.state.agent_fresh[:] = False
     rounded = tracker.appearance(tracks, detections, tracker.encode(detections))
     np.testing.assert_allclose(rounded, got, atol=0.03)
