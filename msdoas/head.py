@@ -95,38 +95,12 @@ class MSDoASHead(nn.Module):
         """MS-DoAS = NZ1 = softmax(Z)[:, 1] of each (detection, history) pair."""
         return torch.softmax(self(detection, history), dim=1)[:, 1]
 
-    def doas_projected(self, p: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
-        """MS-DoAS of paired (P, H) projected detections and (P, H) agents."""
-        return torch.softmax(self._contrast_projected(p, agents), dim=-1)[..., 1]
-
     def doas_matrix(self, detections: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
-        """(A, Dn) MS-DoAS of every encoded agent against every detection, in one call."""
-        return self.doas_matrix_projected(self.project(detections), agents)
-
-    def doas_matrix_projected(self, p: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
-        """:meth:`doas_matrix` from (N, H) projected detections.
-
-        The first FC layer is split by its input blocks: the F(d) and F(a) blocks are applied
-        once per detection and once per agent, only |p - a| and p * a once per pair; the
-        two-way softmax is the sigmoid of the logit difference. Same values as the
-        concatenation, a third of the work.
-        """
-        a, n = agents.shape[0], p.shape[0]
-        if self.arch.contrast == "concat":  # additively separable: Z = W [p, a] + b
-            weight, bias = self.fc.weight, self.fc.bias
-            w = weight[1] - weight[0]
-            d = self.arch.feature_dim
-            z = (p @ w[:d])[None, :] + (agents @ w[d:])[:, None] + (bias[1] - bias[0])
-            return torch.sigmoid(z)
-        first, last = self.fc[0], self.fc[2]
-        h = self.arch.hidden
-        wp, wa, wd, wm = first.weight.split(h, dim=1)
-        pair_p = p.unsqueeze(0).expand(a, n, h)
-        pair_a = agents.unsqueeze(1).expand(a, n, h)
-        hidden = torch.relu((p @ wp.T).unsqueeze(0) + (agents @ wa.T + first.bias).unsqueeze(1)
-                            + (pair_p - pair_a).abs() @ wd.T + (pair_p * pair_a) @ wm.T)
-        w = last.weight[1] - last.weight[0]
-        return torch.sigmoid(hidden @ w + (last.bias[1] - last.bias[0]))
+        """(A, N) MS-DoAS of every encoded agent against every detection (every pair through
+        the contrast layer; :class:`HeadInference` is the tracker's faster path)."""
+        a, n = agents.shape[0], detections.shape[0]
+        pairs = self.contrast(detections.repeat(a, 1), agents.repeat_interleave(n, dim=0))
+        return torch.softmax(pairs, dim=1)[:, 1].reshape(a, n)
 
 
 class HeadInference:

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from msdoas.evaluation import best_of, counts_at, max_accuracy, roc_table, sweep
-from msdoas.head import (FeatureBank, HeadArch, HeadSettings, MSDoASHead, load_head, save_head,
-                         score, train_head)
+from msdoas.head import (FeatureBank, HeadArch, HeadInference, HeadSettings, MSDoASHead,
+                         load_head, save_head, score, train_head)
 from msdoas.modelio import ModelFileError
 from msdoas.tracklets import TrackletSettings, build_index, generate, to_table
 from test_tracklets import make_world
@@ -34,6 +34,30 @@ def test_shapes_and_pairwise_matrix(contrast):
     for a in range(3):
         one = torch.softmax(head.contrast(dets, agents[a].expand(4, -1)), dim=1)[:, 1]
         torch.testing.assert_close(matrix[a], one)
+
+
+@pytest.mark.parametrize("contrast", ["interaction", "concat"])
+def test_inference_path_equals_the_heads_forward(contrast):
+    """The tracker's HeadInference (split weights, NumPy, one torch.lstm call, padded
+    batch) gives the module's own values; its bf16 LSTM stays within bf16 rounding."""
+    torch.manual_seed(3)
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=16, contrast=contrast)).eval()
+    dets, histories = torch.randn(4, D), torch.randn(3, T, D)
+    fast = HeadInference(head)
+    projected = fast.project(histories.numpy().reshape(-1, D)).reshape(3, T, -1)
+    agents = fast.encode(fast.history_entries(projected))  # 3 tracks, padded to 8
+    with torch.no_grad():
+        want_agents = head.encode_agents(histories).numpy()
+        want = head.doas_matrix(dets, head.encode_agents(histories)).numpy()
+    np.testing.assert_allclose(agents, want_agents, rtol=1e-5, atol=1e-6)
+    p = fast.project(dets.numpy())
+    np.testing.assert_allclose(fast.doas_matrix(p, agents), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(fast.pair_doas(p[[2, 0]], agents[[1, 2]]),
+                               want[[1, 2], [2, 0]], rtol=1e-5, atol=1e-6)
+    rounded = HeadInference(head, bf16=True)
+    entries = rounded.history_entries(projected)
+    assert entries.dtype == np.int16  # bf16 bit patterns
+    np.testing.assert_allclose(rounded.encode(entries), want_agents, atol=0.03)
 
 
 def test_lstm_reads_x1_first():
