@@ -98,8 +98,18 @@ class VGG11Embedding(nn.Module):
 
     @staticmethod
     def normalise(images: torch.Tensor) -> torch.Tensor:
-        x = images.float() * (1.0 / 255.0) if images.dtype == torch.uint8 else images
-        return (x - 0.45) * 4.0
+        """uint8 (or [0, 1] float) images -> the net's input, (x / 255 - 0.45) * 4.
+
+        In place on the one new tensor: each out-of-place step of a 256-crop batch is a
+        25 MB allocation and pass (11 -> 4.5 ms a batch), same values.
+        """
+        if images.dtype == torch.uint8:
+            x = images.float()
+            x.mul_(1.0 / 255.0)
+            x.sub_(0.45)
+        else:
+            x = images - 0.45
+        return x.mul_(4.0)
 
     def head(self, conv_output: torch.Tensor) -> torch.Tensor:
         """FC-6..FC-8 of the flattened conv output.
@@ -406,15 +416,21 @@ def inference_forward(model: VGG11Embedding, bf16: bool, compiled: bool, batch: 
         return eager
     dtype = torch.bfloat16 if bf16 else torch.float32
     cast = copy.deepcopy(model).eval().to(dtype=dtype, memory_format=torch.channels_last)
-    conv = torch.compile(cast.features, dynamic=False, options={"freezing": True})
+
+    def conv_part(images: torch.Tensor) -> torch.Tensor:
+        # In the graph, the uint8 -> normalised -> dtype steps fuse into one pass (0.7 ms
+        # for 256 crops, against 4.5 ms eager).
+        x = model.normalise(images).to(dtype).contiguous(memory_format=torch.channels_last)
+        return cast.features(x)
+
+    conv = torch.compile(conv_part, dynamic=False, options={"freezing": True})
 
     def compiled_forward(images: torch.Tensor) -> torch.Tensor:
         count = len(images)
         if count < batch:
             pad = images.new_zeros((batch - count, *images.shape[1:]))
             images = torch.cat([images, pad])
-        x = model.normalise(images).to(dtype).contiguous(memory_format=torch.channels_last)
-        return cast.fc_layers(conv(x)[:count].flatten(1)).float()
+        return cast.fc_layers(conv(images)[:count].flatten(1)).float()
     return compiled_forward
 
 

@@ -229,3 +229,27 @@ def test_compile_auto_compiles_only_where_it_can_and_pays(monkeypatch):
     monkeypatch.setattr(embedding, "compile_available", lambda device: False)
     assert not embedding.use_compile("auto", cpu, 10_000, paper)
     assert not embedding.use_compile(False, cpu, 10_000, paper)
+
+
+def test_normalise_is_the_documented_map_and_leaves_its_input_alone():
+    images = torch.randint(0, 256, (2, 3, 4, 5), dtype=torch.uint8)
+    want = (images.double() / 255 - 0.45) * 4
+    torch.testing.assert_close(VGG11Embedding.normalise(images).double(), want)
+    floats = images.float() / 255
+    kept = floats.clone()
+    torch.testing.assert_close(VGG11Embedding.normalise(floats).double(), want)
+    torch.testing.assert_close(floats, kept)  # in place only on its own new tensor
+
+
+@pytest.mark.parametrize("preset, expected", [(None, "1"), ("0", "0")])
+def test_importing_msdoas_turns_on_huge_page_tensors_unless_set(preset, expected):
+    import os
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "THP_MEM_ALLOC_ENABLE"}
+    if preset is not None:
+        env["THP_MEM_ALLOC_ENABLE"] = preset
+    out = subprocess.run([sys.executable, "-c", "import os, msdoas; "
+                          "print(os.environ['THP_MEM_ALLOC_ENABLE'])"],
+                         env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == expected
