@@ -234,10 +234,10 @@ def test_compile_auto_compiles_only_where_it_can_and_pays(monkeypatch):
 def test_normalise_is_the_documented_map_and_leaves_its_input_alone():
     images = torch.randint(0, 256, (2, 3, 4, 5), dtype=torch.uint8)
     want = (images.double() / 255 - 0.45) * 4
-    torch.testing.assert_close(VGG11Embedding.normalise(images).double(), want)
+    torch.testing.assert_close(VGG11Embedding.normalise(images).double(), want, rtol=0, atol=1e-6)
     floats = images.float() / 255
     kept = floats.clone()
-    torch.testing.assert_close(VGG11Embedding.normalise(floats).double(), want)
+    torch.testing.assert_close(VGG11Embedding.normalise(floats).double(), want, rtol=0, atol=1e-6)
     torch.testing.assert_close(floats, kept)  # in place only on its own new tensor
 
 
