@@ -271,12 +271,23 @@ class FeatureBank:
 @torch.no_grad()
 def score(head: MSDoASHead, bank: FeatureBank, data: TrackletFeatures,
           batch: int = 2048) -> np.ndarray:
+    """MS-DoAS of every tracklet (x0 against x1..xT), in eval mode.
+
+    Each feature the set uses is projected once (a test set of 10,000 tracklets names
+    160,000 features but only ~27,000 distinct ones), and the batches gather the H-wide
+    projections instead of the D-wide features.
+    """
     fast_float_mode()
     head.eval()
+    used, inverse = np.unique(data.rows, return_inverse=True)
+    rows = torch.from_numpy(inverse.reshape(data.rows.shape))
+    projected = torch.cat([head.project(bank.matrix[torch.from_numpy(used[i:i + 8 * batch])])
+                           for i in range(0, len(used), 8 * batch)] or [torch.zeros(0)])
     out = []
-    for start in range(0, len(data.rows), batch):
-        detection, history = bank.gather(data.rows[start:start + batch])
-        out.append(head.doas(detection, history).numpy())
+    for start in range(0, len(rows), batch):
+        x = projected[rows[start:start + batch]]
+        logits = head._contrast_projected(x[:, 0], head.encode_projected(x[:, 1:]))
+        out.append(torch.softmax(logits, dim=1)[:, 1].numpy())
     return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 

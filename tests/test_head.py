@@ -9,7 +9,7 @@ import torch
 
 from msdoas.evaluation import best_of, counts_at, max_accuracy, roc_table, sweep
 from msdoas.head import (FeatureBank, HeadArch, HeadInference, HeadSettings, MSDoASHead,
-                         load_head, save_head, score, train_head)
+                         TrackletFeatures, load_head, save_head, score, train_head)
 from msdoas.modelio import ModelFileError
 from msdoas.tracklets import TrackletSettings, build_index, generate, to_table
 from test_tracklets import make_world
@@ -213,3 +213,20 @@ def test_feature_bank_resolves_rows_per_sequence():
     assert data.rows.tolist() == [[5, 3]]
     x0, history = bank.gather(data.rows)
     assert x0.tolist() == [[1, 1, 1]] and history.tolist() == [[[0, 0, 0]]]
+
+
+@pytest.mark.parametrize("contrast", ["interaction", "concat"])
+def test_score_projects_each_feature_once_and_matches_the_forward(contrast):
+    torch.manual_seed(4)
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast=contrast)).eval()
+    rng = np.random.default_rng(4)
+    bank = FeatureBank({"A": rng.normal(size=(30, D)).astype(np.float32),
+                        "B": rng.normal(size=(20, D)).astype(np.float32)})
+    rows = rng.integers(0, 50, size=(37, T + 1))  # repeats, as real tracklet sets have
+    data = TrackletFeatures(rows=rows, label=rng.integers(0, 2, 37))
+    got = score(head, bank, data, batch=8)  # several batches
+    with torch.no_grad():
+        detection, history = bank.gather(rows)
+        want = head.doas(detection, history).numpy()
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert score(head, bank, TrackletFeatures(rows=rows[:0], label=data.label[:0])).shape == (0,)
