@@ -264,13 +264,21 @@ def settled_pairs(feasible: np.ndarray, overlap: np.ndarray, appearance_weight: 
     assignment takes it if and only if its cost is within ``max_cost``; and that holds for
     every DoAS in [0, 1] (the motion term alone is low enough: IoU >= 0.75 at the default
     settings) or for none (it is too high even at DoAS 1). The cost
-    ``w (1 - DoAS) + (1 - w) (1 - IoU)`` rounds monotonically in the DoAS, so the bounds
-    computed here with the same operations hold for the rounded costs too.
+    :func:`association_cost` rounds monotonically in the DoAS, so its values at DoAS 0 and
+    1 bound the rounded costs too.
     """
     lone = (feasible & (feasible.sum(axis=1, keepdims=True) == 1)
             & (feasible.sum(axis=0, keepdims=True) == 1))
-    motion_cost = (1 - appearance_weight) * (1 - overlap)  # the cost at DoAS 1
-    return lone & ((appearance_weight * 1 + motion_cost <= max_cost) | (motion_cost > max_cost))
+    always = association_cost(0.0, overlap, appearance_weight) <= max_cost
+    never = association_cost(1.0, overlap, appearance_weight) > max_cost
+    return lone & (always | never)
+
+
+def association_cost(similarity: np.ndarray | float, overlap: np.ndarray,
+                     appearance_weight: float) -> np.ndarray:
+    """The first stage's cost ``w (1 - DoAS) + (1 - w) (1 - IoU)``."""
+    return (appearance_weight * (1 - similarity)
+            + (1 - appearance_weight) * (1 - overlap))
 
 
 def assign(cost: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
@@ -444,7 +452,7 @@ class Tracker:
             # case): same matches, and most frames then need few or no LSTM passes.
             scored = feasible & ~settled_pairs(feasible, overlap, w, s.max_cost)
             similarity, entries = self._frame_appearance(features, high, scored)
-            cost = w * (1 - similarity) + (1 - w) * (1 - overlap)
+            cost = association_cost(similarity, overlap, w)
         else:
             cost = 1 - overlap
         hit_rows, hit_cols, left_tracks, left_high = assign(np.where(feasible, cost, np.inf),
