@@ -93,7 +93,12 @@ class MSDoASHead(nn.Module):
 
     def doas(self, detection: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
         """MS-DoAS = NZ1 = softmax(Z)[:, 1] of each (detection, history) pair."""
-        return torch.softmax(self(detection, history), dim=1)[:, 1]
+        return self.doas_projected(self.project(detection), self.project(history))
+
+    def doas_projected(self, p: torch.Tensor, projected_history: torch.Tensor) -> torch.Tensor:
+        """:meth:`doas` from already projected detections and histories."""
+        agents = self.encode_projected(projected_history)
+        return torch.softmax(self._contrast_projected(p, agents), dim=1)[:, 1]
 
     def doas_matrix(self, detections: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
         """(A, N) MS-DoAS of every encoded agent against every detection (every pair through
@@ -279,16 +284,17 @@ def score(head: MSDoASHead, bank: FeatureBank, data: TrackletFeatures,
     """
     fast_float_mode()
     head.eval()
+    if not len(data.rows):
+        return np.zeros(0, np.float32)
     used, inverse = np.unique(data.rows, return_inverse=True)
     rows = torch.from_numpy(inverse.reshape(data.rows.shape))
     projected = torch.cat([head.project(bank.matrix[torch.from_numpy(used[i:i + 8 * batch])])
-                           for i in range(0, len(used), 8 * batch)] or [torch.zeros(0)])
+                           for i in range(0, len(used), 8 * batch)])
     out = []
     for start in range(0, len(rows), batch):
         x = projected[rows[start:start + batch]]
-        logits = head._contrast_projected(x[:, 0], head.encode_projected(x[:, 1:]))
-        out.append(torch.softmax(logits, dim=1)[:, 1].numpy())
-    return np.concatenate(out) if out else np.zeros(0, np.float32)
+        out.append(head.doas_projected(x[:, 0], x[:, 1:]).numpy())
+    return np.concatenate(out)
 
 
 def train_head(bank: FeatureBank, train: TrackletFeatures, val: TrackletFeatures,
