@@ -19,6 +19,7 @@ import time
 import torch
 
 from msdoas.config import load_config
+from msdoas.settings import stage_settings
 from msdoas.embedding import (EmbeddingArch, TrainSettings, VGG11Embedding,
                               compile_available, flops_per_crop, inference_forward)
 from msdoas.modelio import bf16_supported
@@ -73,7 +74,7 @@ def main() -> None:
     # from elsewhere during one measurement would otherwise inflate every ratio.
     roof = {"fp32": matmul_gflops(torch.float32, args.seconds),
             "bf16": matmul_gflops(torch.bfloat16, args.seconds)}
-    default = TrainSettings.from_config(load_config()["embedding"]).arch
+    default = TrainSettings.from_config(stage_settings(load_config(), "train-embedding")).arch
     nets = {"default": default, "paper": EmbeddingArch(width=1.0, fc=4096, batch_norm=False)}
     modes = ("eager", "compiled") if compile_available(torch.device("cpu")) else ("eager",)
     rows = []

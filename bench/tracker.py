@@ -26,9 +26,11 @@ import torch
 
 from msdoas.config import load_config
 from msdoas.crops import crops_by_frame
-from msdoas.embedding import TrainSettings, VGG11Embedding, embed, use_bf16
+from msdoas.embedding import InferenceSettings, VGG11Embedding, embed, use_bf16
 from msdoas.head import HeadSettings, MSDoASHead
-from msdoas.tracker import Tracker, TrackerSettings, track_sequence
+from msdoas.settings import stage_settings
+from msdoas.tracking import Tracker, TrackerSettings
+from msdoas.tracking.run import track_detections
 
 
 def synthetic_detections(people: int, frames: int, seed: int = 0
@@ -54,24 +56,22 @@ def synthetic_detections(people: int, frames: int, seed: int = 0
 
 
 def association_fps(variant: str, det: pd.DataFrame, features: np.ndarray, frames: int,
-                    head: MSDoASHead, memory: int, settings: TrackerSettings,
+                    head: MSDoASHead, settings: TrackerSettings,
                     repeats: int = 3) -> float:
     warm = det[det["frame"] <= 60]  # one-time costs (oneDNN kernels per shape) first
-    track_sequence(Tracker(settings, variant, head if variant == "msdoas" else None,
-                           memory=memory), warm, None if variant == "motion"
-                   else features[:len(warm)], 60)
+    track_detections(Tracker(settings, variant, head if variant == "msdoas" else None), warm,
+                     None if variant == "motion" else features[:len(warm)], 60)
     best = float("inf")
     for _ in range(repeats):  # the best of a few: this machine is shared and noisy
-        tracker = Tracker(settings, variant, head if variant == "msdoas" else None,
-                          memory=memory)
+        tracker = Tracker(settings, variant, head if variant == "msdoas" else None)
         start = time.perf_counter()
-        track_sequence(tracker, det, None if variant == "motion" else features, frames)
+        track_detections(tracker, det, None if variant == "motion" else features, frames)
         best = min(best, time.perf_counter() - start)
     return frames / best
 
 
 def end_to_end_fps(frames: int, seed: int, settings: TrackerSettings, head: MSDoASHead,
-                   memory: int, embedding: TrainSettings) -> dict[str, float]:
+                   embedding: InferenceSettings) -> dict[str, float]:
     from msdoas import mot
     from msdoas.synth import SynthSettings, generate_sequence, plan_sequences
     config = load_config()
@@ -92,8 +92,8 @@ def end_to_end_fps(frames: int, seed: int, settings: TrackerSettings, head: MSDo
         cut = time.perf_counter()
         features = embed(model, pixels, device, bf16=use_bf16("auto", device))
         embedded = time.perf_counter()
-        tracker = Tracker(settings, "msdoas", head, memory=memory)
-        track_sequence(tracker, det, features, seq.info.seq_length)
+        tracker = Tracker(settings, "msdoas", head)
+        track_detections(tracker, det, features, seq.info.seq_length)
         done = time.perf_counter()
     n = seq.info.seq_length
     return {"image_size": [plan.width, plan.height], "frames": n,
@@ -114,17 +114,20 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     config = load_config()
-    settings = TrackerSettings.from_config(config["tracker"])
-    memory = config["tracklets"]["T"]
-    head = MSDoASHead(HeadSettings.from_config(config["head"]).arch()).eval()
+    # the settings of a FRCNN track job and of the tracker's head, as the pipeline has them
+    settings = TrackerSettings.from_config(stage_settings(config, "track",
+                                                          sequence="SYN-08-FRCNN"))
+    head_settings = stage_settings(config, "train-head", train_set=config["tracker"]["head"])
+    head = MSDoASHead(HeadSettings.from_config(head_settings).arch()).eval()
     det, features = synthetic_detections(args.people, args.frames)
     report = {"threads": args.threads, "people": args.people,
               "detections_per_frame": len(det) / args.frames, "association_fps": {}}
     for variant in ("msdoas", "ssdoas", "motion"):
         report["association_fps"][variant] = association_fps(variant, det, features,
-                                                             args.frames, head, memory, settings)
-    report["end_to_end"] = end_to_end_fps(args.e2e_frames, 5, settings, head, memory,
-                                          TrainSettings.from_config(config["embedding"]))
+                                                             args.frames, head, settings)
+    report["end_to_end"] = end_to_end_fps(args.e2e_frames, 5, settings, head,
+                                          InferenceSettings.from_config(
+                                              stage_settings(config, "embed")))
     print(json.dumps(report, indent=2))
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=2))

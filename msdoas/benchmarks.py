@@ -1,6 +1,6 @@
 """Gather Snakemake ``benchmark:`` records into one table of where the time and memory go.
 
-Every rule that does real work writes ``results/benchmarks/<stage>/<job>.tsv`` (Snakemake's
+Every rule that does real work writes ``results/benchmarks/<rule>/<job>.tsv`` (Snakemake's
 format: ``s``, ``max_rss`` in MB, ``cpu_time``, ...). This module reads them back, one row per
 job, and sums them per rule so a user sees which stage to speed up first.
 
@@ -32,20 +32,6 @@ import pandas as pd
 from msdoas.atomic import atomic_path, write_text_atomic
 from msdoas.errors import MsdoasError
 
-#: Record folders (under the benchmarks root) and the rule that writes each. The folder
-#: mirrors the rule's log folder; a few rules share one.
-RULE_OF_FILE_PREFIX = {
-    "synth/": "synth_sequence", "preview/": "preview", "crops/": "crops",
-    "split/": "identity_split", "embedding/train": "train_embedding",
-    "features/": "embed_features", "tracklets/summary": "tracklet_summary",
-    "tracklets/": "tracklets", "heads/concat-": "train_literal_head", "heads/": "train_head",
-    "roc/ssdoas_": "evaluate_single_shot", "roc/": "evaluate_head", "tables/": "tables",
-    "figures/": "roc_figures", "tracking/metrics_": "mot_metrics",
-    "tracking/comparison": "mot_comparison", "tracking/overlay": "tracking_overlay",
-    "tracking/": "track",
-}
-
-
 @dataclass(frozen=True)
 class JobRecord:
     rule: str
@@ -57,9 +43,8 @@ class JobRecord:
 
 
 def rule_of(relative: str) -> str:
-    for prefix, rule in RULE_OF_FILE_PREFIX.items():
-        if relative.startswith(prefix):
-            return rule
+    """The rule of a record ``<rule>/<job>.tsv``: every rule writes its records under a
+    folder named after itself (``results/benchmarks/<rule>/``), so no table can drift."""
     return relative.split("/", 1)[0]
 
 

@@ -117,15 +117,26 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
     return validate_config(config)
 
 
-def settings_from_section(cls: type, section: dict[str, Any], strict: bool = True):
-    """A settings dataclass from a config section (lists become tuples).
+def settings_from_section(cls: type, section: dict[str, Any]):
+    """A settings dataclass from a stage's settings (lists become tuples), strictly.
 
-    ``strict`` rejects keys the dataclass does not know; the schema has already checked
-    the section, so a miss here is a programming error, reported plainly.
+    A key the dataclass does not know is an error naming the keys it knows, never dropped
+    (:mod:`msdoas.settings` builds exactly these keys from the config; a by-hand
+    ``--settings`` may leave keys out, which then take the dataclass defaults, the values
+    of config.yaml).
     """
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(section) - known
-    if strict and unknown:
-        raise KeyError(f"unknown {cls.__name__} settings: {sorted(unknown)}")
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in section.items()
-                  if k in known})
+    known = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(section) - set(known))
+    if unknown:
+        raise ConfigError(f"{cls.__name__}: unknown settings {unknown}. Allowed: "
+                          f"{', '.join(known)}")
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in section.items()})
+
+
+class StageSettings:
+    """Base of the stages' settings dataclasses: ``from_config`` reads a stage's settings
+    (as :mod:`msdoas.settings` builds them) through :func:`settings_from_section`."""
+
+    @classmethod
+    def from_config(cls, section: dict[str, Any]):
+        return settings_from_section(cls, section)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence as SequenceType
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -37,6 +38,7 @@ from tqdm import tqdm
 
 from msdoas import mot
 from msdoas.atomic import atomic_path
+from msdoas.config import StageSettings
 from msdoas.errors import MotFormatError
 
 log = logging.getLogger(__name__)
@@ -50,6 +52,26 @@ CROP_SCHEMA = pa.schema([
     ("x", pa.float64()), ("y", pa.float64()), ("w", pa.float64()), ("h", pa.float64()),
     ("visibility", pa.float32()), ("pixels", pa.binary(CROP_BYTES)),
 ])
+
+
+@dataclass(frozen=True)
+class CropSettings(StageSettings):
+    """The ``crops`` section: gt classes cut, and the least visibility kept."""
+
+    classes: tuple[int, ...] = (1,)
+    min_visibility: float = 0.3
+
+
+
+def crop_sequence(sequence_dir: Path, out: Path, settings: CropSettings,
+                  progress: bool = True) -> pd.DataFrame:
+    """Stage crops: the 64x128 crops of one sequence's kept gt rows, to Parquet."""
+    seq = mot.load_sequence(sequence_dir)
+    meta, pixels = extract_crops(seq, settings.classes, settings.min_visibility, progress)
+    write_crops(out, meta, pixels)
+    log.info("%s: %d crops of %d identities written to %s", seq.base, len(meta),
+             meta["id"].nunique(), out)
+    return meta
 
 
 def select_rows(gt: pd.DataFrame, classes: SequenceType[int], min_visibility: float

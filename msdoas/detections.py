@@ -6,38 +6,22 @@ all copies' boxes and keeps torch out of the tracking jobs. Every detection of `
 is embedded (not only those above a tracker's score threshold), so a tracker setting never
 re-embeds anything.
 
-File ``results/detections/<base>/<sequence>.parquet``, one row per det.txt line, in file order:
-
-=========== ================ ==================================================
-column      type             meaning
-=========== ================ ==================================================
-det_row     int64            0-based row of the detection in det.txt (as read)
-frame       int32            1-based frame
-x, y, w, h  float64          the box, MOTChallenge 1-based pixels
-score       float64          the detector's score
-feature     float32[1000]    the embedding of the box's 64x128 crop
-=========== ================ ==================================================
+File layout and schema: :mod:`msdoas.features` (``results/detections/<base>/<sequence>.parquet``).
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from msdoas import mot
-from msdoas.atomic import atomic_path
 from msdoas.errors import MsdoasError
+from msdoas.features import BOX_COLUMNS
 
-FEATURE_DIM = 1000  # embedding.FEATURE_DIM, not imported: tracking reads these without torch
-BOX_COLUMNS = ["x", "y", "w", "h"]
-SCHEMA = pa.schema([("det_row", pa.int64()), ("frame", pa.int32()), ("x", pa.float64()),
-                    ("y", pa.float64()), ("w", pa.float64()), ("h", pa.float64()),
-                    ("score", pa.float64()),
-                    ("feature", pa.list_(pa.float32(), FEATURE_DIM))])
+log = logging.getLogger(__name__)
 
 
 def check_shared_images(copies: list[mot.Sequence]) -> None:
@@ -64,38 +48,23 @@ def crop_all_copies(copies: list[mot.Sequence], progress: bool = False
     return dets, pixels
 
 
-def write_detection_features(path: str | Path, det: pd.DataFrame, features: np.ndarray
-                             ) -> None:
-    if features.shape != (len(det), FEATURE_DIM):
-        raise ValueError(f"features must be ({len(det)}, {FEATURE_DIM}), got {features.shape}")
-    flat = pa.array(np.ascontiguousarray(features, np.float32).reshape(-1), type=pa.float32())
-    table = pa.table({
-        "det_row": pa.array(np.arange(len(det), dtype=np.int64)),
-        "frame": pa.array(det["frame"].to_numpy(np.int32)),
-        **{c: pa.array(det[c].to_numpy(np.float64)) for c in [*BOX_COLUMNS, "score"]},
-        "feature": pa.FixedSizeListArray.from_arrays(flat, FEATURE_DIM),
-    }, schema=SCHEMA)
-    with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
-
-
-def read_detection_features(path: str | Path, det: pd.DataFrame) -> np.ndarray:
-    """(len(det), 1000) features of ``det`` (read from the same det.txt), checked to match."""
-    path = Path(path)
-    try:
-        table = pq.read_table(path)
-    except (OSError, pa.ArrowInvalid) as exc:
-        raise MsdoasError(f"{path}: not a detection features file ({exc}); delete it and "
-                          "rerun its rule (embed_detections)") from exc
-    if table.schema.names != SCHEMA.names:
-        raise MsdoasError(f"{path}: columns {table.schema.names}, expected {SCHEMA.names}; "
-                          "delete it and rerun embed_detections")
-    stored = table.drop(["feature"]).to_pandas()
-    same = (len(stored) == len(det)
-            and np.array_equal(stored["frame"].to_numpy(), det["frame"].to_numpy())
-            and np.allclose(stored[BOX_COLUMNS].to_numpy(), det[BOX_COLUMNS].to_numpy()))
-    if not same:
-        raise MsdoasError(f"{path}: its boxes are not those of the det.txt given; the det "
-                          "file changed after embedding: rerun embed_detections")
-    column = table.column("feature").combine_chunks()
-    return column.flatten().to_numpy(zero_copy_only=False).reshape(-1, FEATURE_DIM)
+def embed_detections(model_path: Path, sequence_dirs: list[Path], outs: list[Path],
+                     settings, device_name: str = "auto", progress: bool = True) -> None:
+    """Stage embed-detections: the features of every detection of one sequence's detector
+    copies, one file per copy (``settings``: :class:`embedding.InferenceSettings`)."""
+    from msdoas.embedding import embed_with_settings, load_model, resolve_device
+    from msdoas.features import write_detection_features
+    if len(outs) != len(sequence_dirs):
+        raise MsdoasError("give one --out file per --sequence-dirs folder")
+    device = resolve_device(device_name)
+    model = load_model(model_path, device, expected=settings.arch)
+    copies = [mot.load_sequence(d) for d in sequence_dirs]
+    dets, pixels = crop_all_copies(copies, progress=progress)
+    features, bf16, compiled = embed_with_settings(model, pixels, device, settings,
+                                                   progress=progress)
+    start = 0
+    for det, out in zip(dets, outs):
+        write_detection_features(out, det, features[start:start + len(det)])
+        start += len(det)
+    log.info("%s: %d detections of %d copies embedded (bf16 %s, compiled %s)", copies[0].base,
+             len(pixels), len(copies), bf16, compiled)

@@ -24,12 +24,10 @@ import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 from torch import nn
 from tqdm import tqdm
@@ -37,17 +35,18 @@ from tqdm import tqdm
 from msdoas.atomic import atomic_path
 from msdoas.doas import single_shot_doas
 from msdoas.errors import MsdoasError
-from msdoas.evaluation import max_accuracy
+from msdoas.roc import max_accuracy
+from msdoas.features import FEATURE_DIM
 from msdoas.modelio import load_module, save_checkpoint, use_bf16
 
-from msdoas.config import settings_from_section
+from msdoas.config import StageSettings
 
 log = logging.getLogger(__name__)
 
-FEATURE_DIM = 1000
 VGG11_PLAN: tuple[int | str, ...] = (64, "M", 128, "M", 256, 256, "M", 512, 512, "M", 512, 512,
                                      "M")
 MODEL_FORMAT = "msdoas-embedding/1"
+VAL_BATCH = 256  # crops per forward when scoring the val pairs (a speed knob, not a setting)
 
 
 @dataclass(frozen=True)
@@ -224,12 +223,22 @@ def sample_pairs(crops: CropSet, anchors: int, max_gap: int, rng: np.random.Gene
 
 
 @dataclass(frozen=True)
-class TrainSettings:
-    """The ``embedding`` section of config.yaml."""
+class _NetSettings(StageSettings):
+    """The net's shape, which both training and feature extraction read."""
 
     width: float = 0.125
     fc: int = 256
     batch_norm: bool = True
+
+    @property
+    def arch(self) -> EmbeddingArch:
+        return EmbeddingArch(width=self.width, fc=self.fc, batch_norm=self.batch_norm)
+
+
+@dataclass(frozen=True)
+class TrainSettings(_NetSettings):
+    """The ``embedding`` section without its inference keys (stage ``train-embedding``)."""
+
     epochs: int = 4
     anchors_per_epoch: int = 4000
     batch_size: int = 64
@@ -240,16 +249,15 @@ class TrainSettings:
     augment: bool = True
     val_pairs: int = 2000
     bf16: str | bool = "auto"
+
+
+@dataclass(frozen=True)
+class InferenceSettings(_NetSettings):
+    """What feature extraction reads of the ``embedding`` section (stage ``embed``)."""
+
+    bf16: str | bool = "auto"
     compile: str | bool = "auto"
     inference_batch: int = 256
-
-    @classmethod
-    def from_config(cls, section: dict[str, Any]) -> "TrainSettings":
-        return settings_from_section(cls, section, strict=True)
-
-    @property
-    def arch(self) -> EmbeddingArch:
-        return EmbeddingArch(width=self.width, fc=self.fc, batch_norm=self.batch_norm)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -351,8 +359,8 @@ def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed:
             losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
         model.eval()
-        scores = pair_scores(model, val, (val_first, val_second), device,
-                             settings.inference_batch, bf16=bf16)
+        scores = pair_scores(model, val, (val_first, val_second), device, VAL_BATCH,
+                             bf16=bf16)
         accuracy, threshold = max_accuracy(scores, val_same)
         val_loss = float(np.mean(np.where(val_same, np.maximum(0, (1 - scores) - m_pos),
                                           np.maximum(0, m_neg - (1 - scores)))))
@@ -435,7 +443,7 @@ def inference_forward(model: VGG11Embedding, bf16: bool, compiled: bool, batch: 
 
 
 def embed_with_settings(model: VGG11Embedding, pixels: np.ndarray, device: torch.device,
-                        settings: TrainSettings, progress: bool = False
+                        settings: InferenceSettings, progress: bool = False
                         ) -> tuple[np.ndarray, bool, bool]:
     """:func:`embed` as the ``embedding`` section asks (bf16, compile, inference_batch);
     also returns whether bf16 and compilation were used."""
@@ -482,34 +490,6 @@ def load_model(path: str | Path, device: torch.device,
     return model.to(device).to(memory_format=torch.channels_last).eval()
 
 
-FEATURE_SCHEMA_EXTRA = [("crop_index", pa.int64()), ("split", pa.string()),
-                        ("feature", pa.list_(pa.float32(), FEATURE_DIM))]
-
-
-def write_features(path: str | Path, meta: pd.DataFrame, split: np.ndarray,
-                   features: np.ndarray) -> None:
-    from msdoas.crops import CROP_SCHEMA, META_COLUMNS
-    if features.shape != (len(meta), FEATURE_DIM):
-        raise ValueError(f"features must be ({len(meta)}, {FEATURE_DIM}), got {features.shape}")
-    columns = {c: pa.array(meta[c].to_numpy(), type=CROP_SCHEMA.field(c).type)
-               for c in META_COLUMNS}
-    columns["crop_index"] = pa.array(np.arange(len(meta), dtype=np.int64))
-    columns["split"] = pa.array(split.astype(str), type=pa.string())
-    flat = pa.array(np.ascontiguousarray(features, np.float32).reshape(-1), type=pa.float32())
-    columns["feature"] = pa.FixedSizeListArray.from_arrays(flat, FEATURE_DIM)
-    schema = pa.schema([CROP_SCHEMA.field(c) for c in META_COLUMNS] + FEATURE_SCHEMA_EXTRA)
-    with atomic_path(path) as tmp:
-        pq.write_table(pa.table(columns, schema=schema), tmp, row_group_size=8192)
-
-
-def read_features(path: str | Path) -> tuple[pd.DataFrame, np.ndarray]:
-    """(meta columns, (n, 1000) float32 features) of a features Parquet file."""
-    table = pq.read_table(path)
-    column = table.column("feature").combine_chunks()
-    values = column.flatten().to_numpy(zero_copy_only=False).reshape(-1, FEATURE_DIM)
-    return table.drop(["feature"]).to_pandas(), values
-
-
 def load_split_crops(crop_paths: list[str | Path], split_table: pd.DataFrame,
                      splits: tuple[str, ...]) -> dict[str, CropSet]:
     """Crops of the wanted splits, from every sequence's crops file."""
@@ -544,3 +524,57 @@ def load_split_crops(crop_paths: list[str | Path], split_table: pd.DataFrame,
                               identity=np.concatenate([c[1] for c in chunks]),
                               frame=np.concatenate([c[2] for c in chunks]))
     return sets
+
+
+# --------------------------------------------------------------------------- stage entries
+
+
+def train_model(crop_paths: list[Path], split_path: Path, out_model: Path, out_history: Path,
+                settings: TrainSettings, seed: int, device_name: str = "auto",
+                progress: bool = True) -> pd.DataFrame:
+    """Stage train-embedding: train on the train identities' crops, select on val pairs,
+    write the model and its per-epoch curve (train_loss, val_loss, val_accuracy,
+    val_threshold, seconds)."""
+    device = resolve_device(device_name)
+    sets = load_split_crops(crop_paths, pd.read_parquet(split_path), ("train", "val"))
+    log.info("training on %d crops (%d identities), validating on %d crops, device %s",
+             len(sets["train"].pixels), len(set(sets["train"].identity)),
+             len(sets["val"].pixels), device)
+    model, history = train_embedding(sets["train"], sets["val"], settings, seed, device,
+                                     progress=progress)
+    save_model(out_model, model)
+    with atomic_path(out_history) as tmp:
+        history.to_csv(tmp, index=False)
+    best = history.loc[history["val_accuracy"].idxmax()]
+    log.info("best epoch %d: val pair accuracy %.4f at threshold %.3f; %.1f s in all",
+             best["epoch"], best["val_accuracy"], best["val_threshold"],
+             history["seconds"].sum())
+    return history
+
+
+def _split_labels(meta: pd.DataFrame, split: pd.DataFrame, where: str) -> np.ndarray:
+    """The identity split of each crop (train, val or test)."""
+    split_of = {(s, int(i)): sp for s, i, sp in zip(split["seq"], split["id"], split["split"])}
+    labels = np.array([split_of.get((s, int(i)), "") for s, i in zip(meta["seq"], meta["id"])])
+    if (labels == "").any():
+        raise MsdoasError(f"{where}: identities missing from the identity split; rebuild "
+                          "results/splits/identities.parquet")
+    return labels
+
+
+def embed_sequence(model_path: Path, crops_path: Path, split_path: Path, out: Path,
+                   settings: InferenceSettings, device_name: str = "auto",
+                   progress: bool = True) -> None:
+    """Stage embed: the feature of every crop of one sequence, with its split label
+    (``results/features/<seq>.parquet``, schema in :mod:`msdoas.features`)."""
+    from msdoas.crops import read_crop_meta, read_crop_pixels
+    from msdoas.features import write_features
+    device = resolve_device(device_name)
+    model = load_model(model_path, device, expected=settings.arch)
+    meta = read_crop_meta(crops_path)
+    labels = _split_labels(meta, pd.read_parquet(split_path), str(crops_path))
+    features, bf16, compiled = embed_with_settings(model, read_crop_pixels(crops_path),
+                                                   device, settings, progress=progress)
+    write_features(out, meta, labels, features)
+    log.info("%d features written to %s (bf16 %s, compiled %s)", len(meta), out, bf16,
+             compiled)

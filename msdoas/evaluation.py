@@ -1,121 +1,29 @@
-"""Binary-classification evaluation of similarity scores (higher score = same identity).
-
-One sweep over the sorted scores gives the confusion counts at every distinct threshold; ROC
-points, maximum accuracy and maximum F1 are read off it. A sample is predicted positive
-when ``score >= threshold``.
+"""The 5x5 evaluation (paper Sec. 6.2, Tables 2-3, Figs. 3-4): every head on every test set,
+the single-shot baseline, the tables and the ROC figures. The ROC maths is :mod:`msdoas.roc`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+from pathlib import Path
 
 import numpy as np
 
+from msdoas.roc import best_of, roc_table
 
-@dataclass(frozen=True)
-class Sweep:
-    """Confusion counts at each threshold, thresholds in decreasing order."""
+log = logging.getLogger(__name__)
 
-    threshold: np.ndarray
-    tp: np.ndarray
-    fp: np.ndarray
-    tn: np.ndarray
-    fn: np.ndarray
-
-    @property
-    def accuracy(self) -> np.ndarray:
-        return (self.tp + self.tn) / np.maximum(self.tp + self.fp + self.tn + self.fn, 1)
-
-
-def sweep(scores: np.ndarray, labels: np.ndarray) -> Sweep:
-    """Counts for the thresholds +inf (nothing positive) and every distinct score."""
-    scores = np.asarray(scores, np.float64)
-    labels = np.asarray(labels).astype(bool)
-    if scores.shape != labels.shape or scores.ndim != 1:
-        raise ValueError("scores and labels must be 1-d arrays of the same length")
-    if not np.isfinite(scores).all():
-        raise ValueError("scores contain NaN or inf")
-    order = np.argsort(-scores, kind="stable")
-    s, y = scores[order], labels[order]
-    last_of_run = np.r_[s[1:] != s[:-1], True] if len(s) else np.zeros(0, bool)
-    tp = np.cumsum(y)[last_of_run]
-    fp = np.cumsum(~y)[last_of_run]
-    positives, negatives = int(y.sum()), int((~y).sum())
-    tp = np.r_[0, tp]
-    fp = np.r_[0, fp]
-    return Sweep(threshold=np.r_[np.inf, s[last_of_run]], tp=tp, fp=fp, tn=negatives - fp,
-                 fn=positives - tp)
-
-
-def max_accuracy(scores: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
-    """(best accuracy, the threshold reaching it); ties take the highest threshold."""
-    result = sweep(scores, labels)
-    best = int(np.argmax(result.accuracy))
-    return float(result.accuracy[best]), float(result.threshold[best])
-
-
-def counts_at(scores: np.ndarray, labels: np.ndarray, thresholds: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(tp, fp, tn, fn) when predicting positive at ``score >= threshold``."""
-    scores = np.asarray(scores, np.float64)
-    labels = np.asarray(labels).astype(bool)
-    ascending = np.sort(scores)
-    positive_scores = np.sort(scores[labels])
-    predicted = len(scores) - np.searchsorted(ascending, thresholds, side="left")
-    tp = len(positive_scores) - np.searchsorted(positive_scores, thresholds, side="left")
-    fp = predicted - tp
-    positives, negatives = int(labels.sum()), int((~labels).sum())
-    return tp, fp, negatives - fp, positives - tp
-
-
-ROC_COLUMNS = ["threshold", "tp", "fp", "tn", "fn", "tpr", "fpr", "ppv", "f1", "accuracy",
-               "grid", "auc"]
-
-
-def roc_table(scores: np.ndarray, labels: np.ndarray, grid_step: float = 0.05):
-    """One row per threshold: the 0.05 grid of the paper plus every exact ROC point.
-
-    ``ppv`` is 1 where nothing is predicted positive (no false alarm was made); ``f1`` is 0
-    there. ``auc`` (the same in every row) integrates the exact ROC points by trapezoids.
-    """
-    import pandas as pd
-
-    exact = sweep(scores, labels)
-    grid = np.round(np.arange(0, 1 + grid_step / 2, grid_step), 10)
-    g_tp, g_fp, g_tn, g_fn = counts_at(scores, labels, grid)
-    table = pd.DataFrame({
-        "threshold": np.r_[grid, exact.threshold],
-        "tp": np.r_[g_tp, exact.tp], "fp": np.r_[g_fp, exact.fp],
-        "tn": np.r_[g_tn, exact.tn], "fn": np.r_[g_fn, exact.fn],
-        "grid": np.r_[np.ones(len(grid), bool), np.zeros(len(exact.threshold), bool)],
-    })
-    tp, fp, tn, fn = (table[c].to_numpy(np.float64) for c in ("tp", "fp", "tn", "fn"))
-    table["tpr"] = tp / np.maximum(tp + fn, 1)
-    table["fpr"] = fp / np.maximum(fp + tn, 1)
-    table["ppv"] = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), 1.0)
-    denominator = 2 * tp + fp + fn
-    table["f1"] = np.where(denominator > 0, 2 * tp / np.maximum(denominator, 1), 0.0)
-    table["accuracy"] = (tp + tn) / np.maximum(tp + fp + tn + fn, 1)
-    fpr = exact.fp / max(int(exact.fp[-1] + exact.tn[-1]), 1)
-    tpr = exact.tp / max(int(exact.tp[-1] + exact.fn[-1]), 1)
-    table["auc"] = float(np.trapezoid(tpr, fpr))
-    table = table.sort_values(["threshold", "grid"], ascending=[False, False], kind="stable")
-    return table[ROC_COLUMNS].reset_index(drop=True)
-
-
-def best_of(table, metric: str) -> tuple[float, float]:
-    """(maximum of ``metric`` over the table's thresholds, the threshold reaching it)."""
-    finite = table[np.isfinite(table["threshold"])]
-    row = finite.loc[finite[metric].idxmax()]
-    return float(row[metric]), float(row["threshold"])
+SINGLE_SHOT = "ssdoas"  # the single-shot baseline's model name in ROC file names
+SINGLE_SHOT_LABEL = "SS-DoAS"  # and its label in figures and tables
+LITERAL_PREFIX = "concat-"  # the literal concat head's model names, e.g. concat-TR5
 
 
 def display_name(model: str) -> str:
     """Row labels of the tables: TRi heads, the single-shot baseline, the literal head."""
-    if model == "ssdoas":
-        return "SS-DoAS (single-shot, Euclidean)"
-    if model.startswith("concat-"):
-        return f"literal concat head ({model[len('concat-'):]})"
+    if model == SINGLE_SHOT:
+        return f"{SINGLE_SHOT_LABEL} (single-shot, Euclidean)"
+    if model.startswith(LITERAL_PREFIX):
+        return f"literal concat head ({model[len(LITERAL_PREFIX):]})"
     return model
 
 
@@ -145,3 +53,81 @@ def matrix_markdown(table, title: str) -> str:
                  else "" for t in tests]
         lines.append(f"| {row['model']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- stage entries
+
+
+def roc_key(path: str | Path) -> tuple[str, str]:
+    """(model, test set) of a ``results/roc/<MODEL>_<TS>.csv`` file name."""
+    model, test = Path(path).stem.rsplit("_", 1)
+    return model, test
+
+
+def read_rocs(paths: list[Path]) -> dict[tuple[str, str], "object"]:
+    """ROC tables keyed by (model, test set), in the order given."""
+    import pandas as pd
+    return {roc_key(p): pd.read_csv(p) for p in paths}
+
+
+def _write_roc(scores: np.ndarray, labels: np.ndarray, out: Path, what: str) -> None:
+    from msdoas.atomic import atomic_path
+    table = roc_table(np.asarray(scores), labels)
+    with atomic_path(out) as tmp:
+        table.to_csv(tmp, index=False)
+    f1, f1_th = best_of(table, "f1")
+    accuracy, acc_th = best_of(table, "accuracy")
+    log.info("%s: AUC %.4f, max F1 %.4f (th %.3f), max accuracy %.4f (th %.3f)", what,
+             table["auc"].iloc[0], f1, f1_th, accuracy, acc_th)
+
+
+def evaluate_head(head_path: Path, tracklets: Path, feature_paths: list[Path], out: Path
+                  ) -> None:
+    """Stage evaluate: the ROC table of one head on one test set (``results/roc/``)."""
+    from msdoas.features import load_tracklet_features
+    from msdoas.head import load_head, score
+    bank, (data,) = load_tracklet_features([tracklets], feature_paths)
+    _write_roc(score(load_head(head_path), bank, data), data.label, out,
+               f"{head_path} on {tracklets}")
+
+
+def evaluate_single_shot(tracklets: Path, feature_paths: list[Path], out: Path) -> None:
+    """Stage evaluate, baseline: the single-shot DoAS of x0 against the latest x1."""
+    from msdoas.doas import single_shot_doas
+    from msdoas.features import load_tracklet_features
+    bank, (data,) = load_tracklet_features([tracklets], feature_paths)
+    x = bank.matrix.numpy()
+    _write_roc(single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]]), data.label, out,
+               f"{SINGLE_SHOT} on {tracklets}")
+
+
+TABLES = (("f1", "Maximum F1 score [%] and its threshold"),
+          ("accuracy", "Maximum accuracy [%] and its threshold"))
+
+
+def write_tables(roc_paths: list[Path], out_dir: Path) -> None:
+    """Stage tables: the paper's Tables 2 and 3 (max F1, max accuracy) as CSV and Markdown."""
+    from msdoas.atomic import atomic_path, write_text_atomic
+    rocs = read_rocs(roc_paths)
+    for metric, title in TABLES:
+        table = matrix_table(rocs, metric)
+        with atomic_path(Path(out_dir) / f"{metric}.csv") as tmp:
+            table.to_csv(tmp, index=False)
+        write_text_atomic(Path(out_dir) / f"{metric}.md", matrix_markdown(table, title))
+
+
+def roc_figures(roc_paths: list[Path], out_dir: Path) -> None:
+    """Stage roc-figures: the paper's Figs. 3 (one per head) and 4 (one per test set)."""
+    from msdoas.plots import roc_figure
+    rocs = read_rocs(roc_paths)
+    models = list(dict.fromkeys(m for m, _ in rocs))
+    tests = sorted(dict.fromkeys(t for _, t in rocs))
+    out = Path(out_dir)
+    for model in models:
+        if model.startswith("TR"):
+            roc_figure({t: rocs[(model, t)] for t in tests if (model, t) in rocs},
+                       f"model {model} on the five test sets", out / f"roc_{model}.png")
+    for test in tests:
+        curves = {(SINGLE_SHOT_LABEL if m == SINGLE_SHOT else m): rocs[(m, test)]
+                  for m in models if (m, test) in rocs}
+        roc_figure(curves, f"test set {test}", out / f"roc_{test}.png")

@@ -24,7 +24,6 @@ import logging
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -32,10 +31,11 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from msdoas.evaluation import max_accuracy
+from msdoas.roc import max_accuracy
+from msdoas.features import FeatureBank, TrackletFeatures, load_tracklet_features
 from msdoas.modelio import fast_float_mode, load_module, save_checkpoint, use_bf16
 
-from msdoas.config import settings_from_section
+from msdoas.config import StageSettings
 
 log = logging.getLogger(__name__)
 
@@ -108,109 +108,8 @@ class MSDoASHead(nn.Module):
         return torch.softmax(pairs, dim=1)[:, 1].reshape(a, n)
 
 
-class HeadInference:
-    """The head at tracking time: its weights split and laid out once, each frame's maths on
-    NumPy arrays in a handful of calls.
-
-    A tracker asks the head, per frame, for a projection of ~25 detections, one LSTM pass
-    over ~25 track histories and the DoAS of ~30 (track, detection) pairs; through the
-    ``nn.Module`` calls that is mostly dispatch. Here the first FC layer of the contrast is
-    split by its input blocks (p and F(a) once per detection and per agent, only the pair
-    terms per pair), the LSTM is one ``torch.lstm`` call on a batch padded to a multiple of
-    8 (oneDNN builds a kernel per shape) and the two-way softmax is the logistic of the
-    logit difference. With ``bf16`` the LSTM runs in bfloat16 (AMX; 2.5x faster) and
-    :meth:`history_entries` rounds its inputs once, to bf16 bit patterns kept as int16
-    (NumPy has no bfloat16); everything else stays fp32.
-    """
-
-    def __init__(self, head: MSDoASHead, bf16: bool = False) -> None:
-        self.arch = head.arch
-        self.bf16 = bf16
-        lstm_dtype = torch.bfloat16 if bf16 else torch.float32
-        with torch.no_grad():
-            self.lstm_weights = [w.detach().to(lstm_dtype).contiguous()
-                                 for w in head.lstm._flat_weights]
-            self.hidden_size = head.lstm.hidden_size
-            if self.arch.contrast == "interaction":
-                self.project_weight = head.project.weight.detach().T.contiguous()
-                self.project_bias = head.project.bias.detach().clone()
-                first, last = head.fc[0], head.fc[2]
-                h = self.arch.hidden
-                wp, wa, wd, wm = (w.T.contiguous().numpy()
-                                  for w in first.weight.detach().split(h, dim=1))
-                self.wp, self.wa, self.first_bias = wp, wa, first.bias.detach().numpy().copy()
-                self.w_pair = np.concatenate([wd, wm])  # (2H, C): [|p - a|, p * a] -> hidden
-                self.w_out = (last.weight[1] - last.weight[0]).detach().numpy().copy()
-                self.b_out = float(last.bias[1] - last.bias[0])
-            else:  # concat: Z1 - Z0 = w_p . F(d) + w_a . F(a) + b, additively separable
-                w = (head.fc.weight[1] - head.fc.weight[0]).detach().numpy()
-                d = self.arch.feature_dim
-                self.wp, self.wa = w[:d].copy(), w[d:].copy()
-                self.b_out = float(head.fc.bias[1] - head.fc.bias[0])
-        self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-
-    def project(self, features: np.ndarray) -> np.ndarray:
-        """(N, D) detection features -> (N, H) projections p = W F(d), fp32 (concat: F(d))."""
-        if self.arch.contrast != "interaction":
-            return features
-        with torch.inference_mode():
-            return torch.addmm(self.project_bias, torch.from_numpy(features),
-                               self.project_weight).numpy()
-
-    def history_entries(self, projected: np.ndarray) -> np.ndarray:
-        """What a track history stores for each projection: the LSTM's input, rounded once
-        (bf16 bit patterns as int16, or fp32)."""
-        if not self.bf16:
-            return projected
-        with torch.inference_mode():
-            return torch.from_numpy(projected).to(torch.bfloat16).view(torch.int16).numpy()
-
-    def encode(self, histories: np.ndarray) -> np.ndarray:
-        """(A, T, H) history entries, most recent first -> (A, hidden) fp32 agents F(a)."""
-        count = len(histories)
-        padded = -(-count // 8) * 8
-        if padded != count:
-            histories = np.concatenate(
-                [histories, np.zeros((padded - count, *histories.shape[1:]), histories.dtype)])
-        with torch.inference_mode():
-            batch = torch.from_numpy(histories)
-            if batch.dtype == torch.int16:  # bf16 bit patterns (history_entries)
-                batch = batch.view(torch.bfloat16)
-            batch = batch.to(self.lstm_weights[0].dtype)
-            state = self._zero_state.get(padded)
-            if state is None:
-                zeros = torch.zeros(1, padded, self.hidden_size, dtype=batch.dtype)
-                state = self._zero_state[padded] = (zeros, zeros)
-            _, hidden, _ = torch.lstm(batch, state, self.lstm_weights, True, 1, 0.0, False,
-                                      False, True)
-            return hidden[0, :count].float().numpy()
-
-    def pair_doas(self, p: np.ndarray, agents: np.ndarray) -> np.ndarray:
-        """MS-DoAS of paired (P, H) projections and (P, hidden) agents."""
-        if self.arch.contrast != "interaction":
-            return _logistic(p @ self.wp + agents @ self.wa + self.b_out)
-        pair = np.concatenate([np.abs(p - agents), p * agents], axis=1)
-        hidden = pair @ self.w_pair
-        hidden += p @ self.wp
-        hidden += agents @ self.wa
-        hidden += self.first_bias
-        np.maximum(hidden, 0.0, out=hidden)
-        return _logistic(hidden @ self.w_out + self.b_out)
-
-    def doas_matrix(self, p: np.ndarray, agents: np.ndarray) -> np.ndarray:
-        """(A, N) MS-DoAS of every agent against every projected detection."""
-        rows, cols = np.divmod(np.arange(len(agents) * len(p)), len(p))
-        return self.pair_doas(p[cols], agents[rows]).reshape(len(agents), len(p))
-
-
-def _logistic(z: np.ndarray) -> np.ndarray:
-    """The two-way softmax's match probability from its logit difference, in fp64 (no
-    overflow for any fp32 logit)."""
-    return 1.0 / (1.0 + np.exp(-np.asarray(z, np.float64)))
-
-
 @dataclass(frozen=True)
-class HeadSettings:
+class HeadSettings(StageSettings):
     """The ``head`` section of config.yaml."""
 
     hidden: int = 128
@@ -222,55 +121,10 @@ class HeadSettings:
     weight_decay: float = 0.0005
     bf16: str | bool = "auto"
 
-    @classmethod
-    def from_config(cls, section: dict[str, Any]) -> "HeadSettings":
-        return settings_from_section(cls, section, strict=False)
 
     def arch(self, feature_dim: int = 1000) -> HeadArch:
         return HeadArch(feature_dim=feature_dim, hidden=self.hidden, contrast=self.contrast,
                         contrast_hidden=self.contrast_hidden)
-
-
-@dataclass(frozen=True)
-class TrackletFeatures:
-    """A tracklet set resolved to rows of one feature matrix: (M, T+1) rows and labels."""
-
-    rows: np.ndarray
-    label: np.ndarray
-
-
-class FeatureBank:
-    """The features of many sequences in one matrix, addressed by (seq, crop_index)."""
-
-    def __init__(self, features: dict[str, np.ndarray]) -> None:
-        names = sorted(features)
-        self.offset = dict(zip(names, np.cumsum([0] + [len(features[n]) for n in names[:-1]])))
-        self.matrix = torch.from_numpy(np.concatenate([features[n] for n in names]))
-
-    @classmethod
-    def from_files(cls, paths: list[str | Path], only: set[str] | None = None) -> "FeatureBank":
-        from msdoas.embedding import read_features
-        features = {}
-        for path in paths:
-            seq = Path(path).stem
-            if only is None or seq in only:
-                features[seq] = read_features(path)[1]
-        return cls(features)
-
-    def resolve(self, tracklets: pd.DataFrame) -> TrackletFeatures:
-        seq = np.stack(tracklets["seq"].to_numpy())
-        crop = np.stack(tracklets["crop_index"].to_numpy())
-        missing = set(np.unique(seq)) - set(self.offset)
-        if missing:
-            raise ValueError(f"features missing for sequences {sorted(missing)}")
-        offsets = np.vectorize(self.offset.__getitem__, otypes=[np.int64])(seq)
-        return TrackletFeatures(rows=offsets + crop,
-                                label=tracklets["label"].to_numpy(np.int64))
-
-    def gather(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, T+1) rows -> x0 features (B, D) and history x1..xT (B, T, D)."""
-        x = self.matrix[torch.from_numpy(rows)]
-        return x[:, 0], x[:, 1:]
 
 
 @torch.no_grad()
@@ -353,3 +207,21 @@ def save_head(path: str | Path, head: MSDoASHead) -> None:
 def load_head(path: str | Path, expected: HeadArch | None = None) -> MSDoASHead:
     """Load with ``weights_only=True`` (a model file is data, never code)."""
     return load_module(path, HEAD_FORMAT, HeadArch, MSDoASHead, expected, f"snakemake {path}")
+
+
+def fit_head(train_path: Path, val_path: Path, feature_paths: list[Path], out_model: Path,
+             out_history: Path, settings: HeadSettings, seed: int,
+             progress: bool = True) -> pd.DataFrame:
+    """Stage train-head: one head on a TR set, selected on its VAL set; writes the head and
+    its per-epoch curve (train_loss, val_loss, val_accuracy, val_threshold, seconds)."""
+    from msdoas.atomic import atomic_path
+    bank, (train, val) = load_tracklet_features([train_path, val_path], feature_paths)
+    head, history = train_head(bank, train, val, settings, seed, progress=progress,
+                               name=Path(out_model).stem)
+    save_head(out_model, head)
+    with atomic_path(out_history) as tmp:
+        history.to_csv(tmp, index=False)
+    best = history.loc[history["val_accuracy"].idxmax()]
+    log.info("best epoch %d: val accuracy %.4f (th %.3f), %.1f s in all", best["epoch"],
+             best["val_accuracy"], best["val_threshold"], history["seconds"].sum())
+    return history

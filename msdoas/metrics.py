@@ -7,8 +7,8 @@ class = 1 (MOT15 gt reads as class 1); visibility is not used. Boxes then match 
 IoU >= 0.5. Global values accumulate the counts over sequences, as the benchmark does
 (not an average of per-sequence percentages).
 
-The IoU matrix is computed here: motmetrics 1.4.0's ``iou_matrix`` calls ``np.asfarray``,
-which NumPy 2 removed. HOTA, DetA and AssA come from TrackEval's ``HOTA`` metric class (the
+The IoU matrix comes from :mod:`msdoas.boxes`: motmetrics 1.4.0's ``iou_matrix`` calls
+``np.asfarray``, which NumPy 2 removed. HOTA, DetA and AssA come from TrackEval's ``HOTA`` metric class (the
 reference implementation), fed with the same preprocessed boxes; TrackEval is installed with
 ``pip install --no-deps trackeval==1.3.0`` because its package metadata asks for
 opencv-python, which would clash with opencv-python-headless (its metric classes need only
@@ -17,12 +17,19 @@ NumPy and SciPy). Global HOTA combines the sequences as TrackEval does.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
+from pathlib import Path
 
 import motmetrics as mm
 import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
+
+from msdoas.atomic import atomic_path, write_text_atomic
+from msdoas.boxes import iou
+
+log = logging.getLogger(__name__)
 
 DISTRACTOR_CLASSES = (2, 7, 8, 12)
 IOU_THRESHOLD = 0.5
@@ -46,21 +53,6 @@ def _hota_metric():
         raise ImportError("HOTA needs TrackEval: pip install --no-deps trackeval==1.3.0 "
                           "(see README)") from exc
     return HOTA(config={"PRINT_CONFIG": False})
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of (n, 4) and (m, 4) x, y, w, h boxes."""
-    a = np.asarray(a, np.float64).reshape(-1, 4)
-    b = np.asarray(b, np.float64).reshape(-1, 4)
-    ax1, ay1 = a[:, 0] + a[:, 2], a[:, 1] + a[:, 3]
-    bx1, by1 = b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]
-    iw = np.clip(np.minimum(ax1[:, None], bx1[None]) - np.maximum(a[:, None, 0], b[None, :, 0]),
-                 0, None)
-    ih = np.clip(np.minimum(ay1[:, None], by1[None]) - np.maximum(a[:, None, 1], b[None, :, 1]),
-                 0, None)
-    inter = iw * ih
-    union = (a[:, 2] * a[:, 3])[:, None] + (b[:, 2] * b[:, 3])[None] - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
 
 
 def _by_frame(table: pd.DataFrame) -> tuple[dict, np.ndarray, np.ndarray]:
@@ -130,7 +122,7 @@ def accumulate(gt: pd.DataFrame, results: pd.DataFrame) -> mm.MOTAccumulator:
     return acc
 
 
-def evaluate(sequences: Mapping[str, tuple[pd.DataFrame, pd.DataFrame]]) -> pd.DataFrame:
+def mot_summary(sequences: Mapping[str, tuple[pd.DataFrame, pd.DataFrame]]) -> pd.DataFrame:
     """Per sequence and global (row "OVERALL") metrics of {name: (gt, results)}."""
     names, accs, hota_results = [], [], {}
     hota = _hota_metric()
@@ -157,9 +149,9 @@ def evaluate(sequences: Mapping[str, tuple[pd.DataFrame, pd.DataFrame]]) -> pd.D
     return summary[[c for _, c in METRICS] + list(HOTA_FIELDS)]
 
 
-def to_markdown(summary: pd.DataFrame, title: str) -> str:
+def to_markdown(summary: pd.DataFrame, title: str, row_label: str = "sequence") -> str:
     columns = list(summary.columns)
-    lines = [f"# {title}", "", "| sequence | " + " | ".join(columns) + " |",
+    lines = [f"# {title}", "", f"| {row_label} | " + " | ".join(columns) + " |",
              "|---|" + "---|" * len(columns)]
     for name, row in summary.iterrows():
         cells = []
@@ -174,3 +166,46 @@ def to_markdown(summary: pd.DataFrame, title: str) -> str:
         label = f"**{name}**" if name == "OVERALL" else str(name)
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- stage entries
+
+
+def score_tracking(result_paths: list[Path], sequence_dirs: list[Path], out_csv: Path,
+                   out_md: Path, title: str) -> pd.DataFrame:
+    """Stage mot-metrics: Table 4 of the paper for one variant's results (sequences without
+    gt are left out), per sequence and OVERALL."""
+    from msdoas import mot
+    if len(result_paths) != len(sequence_dirs):
+        raise ValueError("give one --sequence-dirs entry per results file")
+    pairs = {}
+    for result, folder in zip(result_paths, sequence_dirs):
+        seq = mot.load_sequence(folder)
+        if not seq.has_gt:
+            log.info("%s: no gt, not scored", seq.name)
+            continue
+        pairs[seq.name] = (seq.read_gt(), mot.read_results(result, seq.info.seq_length))
+    summary = mot_summary(pairs)
+    with atomic_path(out_csv) as tmp:
+        summary.to_csv(tmp)
+    write_text_atomic(out_md, to_markdown(summary, title))
+    overall = summary.loc["OVERALL"]
+    log.info("%s: MOTA %.3f IDF1 %.3f IDsw %d", title, overall["MOTA"], overall["IDF1"],
+             overall["IDsw"])
+    return summary
+
+
+def compare_variants(table_paths: list[Path], out_csv: Path, out_md: Path) -> pd.DataFrame:
+    """Stage mot-comparison: the OVERALL rows of the variants' tables side by side."""
+    rows = []
+    for path in table_paths:
+        row = pd.read_csv(path, index_col=0).loc["OVERALL"].copy()
+        row.name = Path(path).stem.removeprefix("mot_")
+        rows.append(row)
+    comparison = pd.DataFrame(rows)
+    comparison.index.name = "tracker"
+    with atomic_path(out_csv) as tmp:
+        comparison.to_csv(tmp)
+    write_text_atomic(out_md, to_markdown(comparison, "Tracker variants, all test sequences "
+                                          "and detectors", row_label="tracker"))
+    return comparison

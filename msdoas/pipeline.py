@@ -7,7 +7,6 @@ rules see the same :class:`SequenceRef` list and the same MOTChallenge paths.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -92,37 +91,12 @@ def by_base(refs: list[SequenceRef]) -> dict[str, SequenceRef]:
     return table
 
 
-_EMBEDDING_INFERENCE_KEYS = ("compile", "inference_batch")
-_EMBEDDING_ARCH_KEYS = ("width", "fc", "batch_norm")
-
-
-def embedding_training_json(config: dict[str, Any]) -> str:
-    """What training depends on (inference-only keys left out, so they rerun only features)."""
-    section = {k: v for k, v in config["embedding"].items()
-               if k not in _EMBEDDING_INFERENCE_KEYS}
-    return json.dumps(section, sort_keys=True)
-
-
-def embedding_inference_json(config: dict[str, Any]) -> str:
-    """What feature extraction depends on besides the model file."""
-    keys = _EMBEDDING_ARCH_KEYS + ("bf16",) + _EMBEDDING_INFERENCE_KEYS
-    return json.dumps({k: config["embedding"][k] for k in keys}, sort_keys=True)
-
-
 def group_by_base(refs) -> dict[str, list[SequenceRef]]:
     """Tracked sequences by base name: the detector copies that share their frames."""
     groups: dict[str, list[SequenceRef]] = {}
     for ref in refs:
         groups.setdefault(ref.base, []).append(ref)
     return groups
-
-
-def head_settings_json(config: dict[str, Any], train_set: str) -> str:
-    """The head settings of one TR set: the shared ``head`` keys with its ``per_set``
-    overrides, so a change to one head's overrides reruns only that head."""
-    section = {k: v for k, v in config["head"].items() if k != "per_set"}
-    section.update(config["head"].get("per_set", {}).get(train_set, {}))
-    return json.dumps(section, sort_keys=True)
 
 
 def tracked_sequences(config: dict[str, Any]) -> list[SequenceRef]:

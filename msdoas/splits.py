@@ -13,12 +13,52 @@ Parquet schema of ``results/splits/identities.parquet``, one row per identity:
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from msdoas.atomic import atomic_path
+from msdoas.config import StageSettings
+from msdoas.errors import MsdoasError
+
+log = logging.getLogger(__name__)
+
 SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class SplitSettings(StageSettings):
+    """The ``split`` section and the seed."""
+
+    val_fraction: float = 0.15
+    test_fraction: float = 0.25
+    seed: int = 17
+
+
+
+def split_identities(crop_paths: list[Path], folders: list[str], out: Path,
+                     settings: SplitSettings) -> pd.DataFrame:
+    """Stage split: the identity split of every crops file's sequence (``folders``: the
+    dataset folder, train or test, of each file), to Parquet."""
+    from msdoas.crops import read_crop_meta
+    if len(crop_paths) != len(folders):
+        raise MsdoasError("give one --folders entry per crops file")
+    metas, folder_of = [], {}
+    for path, folder in zip(crop_paths, folders):
+        meta = read_crop_meta(path)[["seq", "id"]]
+        metas.append(meta)
+        folder_of.update({seq: folder for seq in meta["seq"].unique()})
+    table = make_identity_split(pd.concat(metas, ignore_index=True), folder_of,
+                                settings.val_fraction, settings.test_fraction, settings.seed)
+    with atomic_path(out) as tmp:
+        table.to_parquet(tmp, index=False)
+    log.info("identity split: %s", table.groupby("split")["crops"].agg(["size", "sum"])
+             .to_dict("index"))
+    return table
 
 
 def make_identity_split(crops: pd.DataFrame, folder_of: Mapping[str, str], val_fraction: float,

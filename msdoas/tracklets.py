@@ -57,6 +57,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from msdoas.atomic import atomic_path
+from msdoas.config import settings_from_section
 from msdoas.errors import MsdoasError
 
 FORMULATIONS = (1, 2, 3, 4, 5)
@@ -77,7 +78,8 @@ class TrackletSettings:
     F: int = 16
     S: int = 3
     N: int = 4
-    sizes: tuple[tuple[str, int], ...] = (("train", 20000), ("val", 4000), ("test", 10000))
+    # sorted by split name, as from_config stores them
+    sizes: tuple[tuple[str, int], ...] = (("test", 10000), ("train", 20000), ("val", 4000))
     same_frame_intruders: float = 0.5
     x0_from_intruder: float = 0.5
 
@@ -86,7 +88,7 @@ class TrackletSettings:
         values = dict(section)
         if "sizes" in values:
             values["sizes"] = tuple(sorted(dict(values["sizes"]).items()))
-        return cls(**values)
+        return settings_from_section(cls, values)
 
     def size(self, split: str) -> int:
         return dict(self.sizes)[split]
@@ -520,3 +522,34 @@ def build_set(set_name: str, crops: pd.DataFrame, split_table: pd.DataFrame,
     except TrackletError as exc:
         raise TrackletError(f"{set_name} ({split} identities): {exc}") from None
     return to_table(index, arrays)
+
+
+# --------------------------------------------------------------------------- stage entries
+
+
+def make_tracklet_set(set_name: str, crop_paths: list[Path], split_path: Path, out: Path,
+                      settings: TrackletSettings, seed: int) -> pa.Table:
+    """Stage tracklets: one named set (e.g. TR4) from the crops files, to Parquet."""
+    import logging
+    import time
+    crops = load_crop_table(crop_paths)
+    split = pd.read_parquet(split_path)
+    started = time.perf_counter()
+    table = build_set(set_name, crops, split, settings, seed)
+    elapsed = time.perf_counter() - started
+    write_tracklets(out, table)
+    logging.getLogger(__name__).info(
+        "%s: %d tracklets (%d positive) in %.2f s, %.0f tracklets/s", set_name,
+        table.num_rows, int(pd.Series(table.column("label").to_numpy()).sum()), elapsed,
+        table.num_rows / max(elapsed, 1e-9))
+    return table
+
+
+def summarise_sets(set_paths: list[Path], out: Path, settings: TrackletSettings
+                   ) -> pd.DataFrame:
+    """Stage tracklet-summary: one row per set (counts, balance, gaps, intruders, steps)."""
+    summary = pd.DataFrame([summarise(Path(p).stem, read_tracklets(p), settings)
+                            for p in set_paths])
+    with atomic_path(out) as tmp:
+        summary.to_csv(tmp, index=False)
+    return summary

@@ -85,3 +85,13 @@ def content_hashes(results: Path) -> dict[str, str]:
             else:
                 hashes[str(relative)] = hashlib.sha256(path.read_bytes()).hexdigest()
     return hashes
+
+
+@pytest.fixture(autouse=True)
+def _restore_float_mode():
+    """Stages that score with torch set flush-to-zero for the whole process
+    (modelio.fast_float_mode, right for a pipeline job); a test must not leave it on for the
+    next one (hypothesis refuses to draw floats under it)."""
+    yield
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_flush_denormal(False)

@@ -1,4 +1,4 @@
-"""Crops (which gt rows, clipping, pixels, Parquet schema) and the identity split."""
+"""Crops (msdoas.crops): which gt rows, clipping, pixels, the Parquet schema and the stage."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from msdoas import mot
-from msdoas.crops import (CROP_BYTES, clip_boxes, extract_crops, read_crop_meta,
-                          read_crop_pixels, select_rows, write_crops)
+from msdoas.crops import (CROP_BYTES, CropSettings, clip_boxes, crop_sequence,
+                          extract_crops, read_crop_meta, read_crop_pixels, select_rows,
+                          write_crops)
 from msdoas.errors import MotFormatError
-from msdoas.splits import make_identity_split
 
 
 def _gt(rows: list[tuple]) -> pd.DataFrame:
@@ -85,31 +85,14 @@ def test_missing_frame_image_is_named(small_synth, tmp_path):
         extract_crops(mot.load_sequence(copy), [1], 0.0, progress=False)
 
 
-def _crops_table(counts: dict[str, int]) -> pd.DataFrame:
-    rows = [(seq, ident) for seq, n in counts.items() for ident in range(1, n + 1)
-            for _ in range(3)]
-    return pd.DataFrame(rows, columns=["seq", "id"])
-
-
-def test_split_is_disjoint_complete_and_stable():
-    crops = _crops_table({"A": 30, "B": 25, "C": 20})
-    folders = {"A": "train", "B": "train", "C": "test"}
-    table = make_identity_split(crops, folders, 0.2, 0.25, seed=7)
-    again = make_identity_split(crops, folders, 0.2, 0.25, seed=7)
-    pd.testing.assert_frame_equal(table, again)
-    assert len(table) == 75 and not table.duplicated(["seq", "id"]).any()
-    assert set(table.loc[table["seq"] == "C", "split"]) == {"test"}
-    train_folder = table[table["folder"] == "train"]
-    assert (train_folder["split"] == "val").sum() == 11  # round(0.2 * 55)
-    assert set(train_folder["split"]) == {"train", "val"}
-    assert (table["crops"] == 3).all()
-    other = make_identity_split(crops, folders, 0.2, 0.25, seed=8)
-    assert not other["split"].equals(table["split"])
-
-
-def test_split_without_test_gt_takes_a_test_share_of_train():
-    crops = _crops_table({"A": 40})
-    table = make_identity_split(crops, {"A": "train"}, 0.1, 0.25, seed=1)
-    assert table["split"].value_counts().to_dict() == {"train": 26, "test": 10, "val": 4}
-    with pytest.raises(ValueError, match="no val identities"):
-        make_identity_split(crops, {"A": "train"}, 0.0, 0.25, seed=1)
+def test_crop_sequence_cuts_what_its_settings_ask(small_synth, tmp_path):
+    root, _, plans, _ = small_synth
+    folder = root / "train" / f"{plans[0].name}-FRCNN"
+    settings = CropSettings.from_config({"classes": [1], "min_visibility": 0.6})
+    assert settings == CropSettings(classes=(1,), min_visibility=0.6)
+    meta = crop_sequence(folder, tmp_path / "c.parquet", settings, progress=False)
+    want, pixels = extract_crops(mot.load_sequence(folder), [1], 0.6, progress=False)
+    pd.testing.assert_frame_equal(meta, want)
+    pd.testing.assert_frame_equal(read_crop_meta(tmp_path / "c.parquet"), want)
+    np.testing.assert_array_equal(read_crop_pixels(tmp_path / "c.parquet"), pixels)
+    assert (meta["visibility"] >= 0.6).all()

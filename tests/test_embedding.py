@@ -2,23 +2,23 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 import pytest
 import torch
 
 from msdoas import mot
 from msdoas.crops import extract_crops
-from msdoas.embedding import (CropSet, EmbeddingArch, TrainSettings, VGG11Embedding,
-                              compile_available, embed, fixed_val_pairs, flops_per_crop,
-                              inference_forward, layer_shapes, load_model, n2m_loss,
-                              pair_scores, read_features, sample_pairs, save_model,
-                              single_shot_doas, train_embedding, write_features)
-from msdoas.doas import single_shot_doas_matrix
-from msdoas.evaluation import max_accuracy
+from msdoas.doas import single_shot_doas, single_shot_doas_matrix
+from msdoas.embedding import (CropSet, EmbeddingArch, InferenceSettings, TrainSettings,
+                              VGG11Embedding, compile_available, embed, embed_with_settings,
+                              fixed_val_pairs, flops_per_crop, inference_forward,
+                              layer_shapes, load_model, n2m_loss, pair_scores, sample_pairs,
+                              save_model, train_embedding)
+from msdoas.errors import ConfigError
+from msdoas.roc import max_accuracy
 from msdoas.modelio import ModelFileError, use_bf16
 
 TABLE_1 = [  # (layer, output rows x cols x filters) from the paper, as (C, H, W) here
@@ -94,7 +94,7 @@ def test_sample_pairs_respect_identity_and_frame_gap():
 
 
 TINY = TrainSettings(width=0.0625, fc=64, batch_norm=True, epochs=3, anchors_per_epoch=640,
-                     batch_size=32, lr=0.003, val_pairs=400, inference_batch=128)
+                     batch_size=32, lr=0.003, val_pairs=400)
 
 
 @pytest.fixture(scope="module")
@@ -197,23 +197,25 @@ def test_model_file_round_trip_and_clear_errors(tiny_model, tmp_path):
         load_model(tmp_path / "none.pt", torch.device("cpu"))
 
 
-def test_features_parquet_schema(tmp_path):
-    import pandas as pd
-    meta = pd.DataFrame({"seq": ["S", "S"], "frame": np.array([1, 2], np.int32),
-                         "id": np.array([4, 4], np.int32), "x": [1.0, 2.0], "y": [1.0, 2.0],
-                         "w": [3.0, 3.0], "h": [6.0, 6.0],
-                         "visibility": np.array([1.0, 0.5], np.float32)})
-    features = np.random.default_rng(0).normal(size=(2, 1000)).astype(np.float32)
-    path = tmp_path / "f.parquet"
-    write_features(path, meta, np.array(["train", "val"]), features)
-    schema = pq.read_schema(path)
-    assert schema.field("feature").type == pa.list_(pa.float32(), 1000)
-    assert schema.names[-3:] == ["crop_index", "split", "feature"]
-    back_meta, back = read_features(path)
-    np.testing.assert_array_equal(back, features)
-    assert back_meta["split"].tolist() == ["train", "val"]
-    assert back_meta["crop_index"].tolist() == [0, 1]
-    assert len(pd.read_parquet(path)["feature"][0]) == 1000
+def test_inference_settings_are_apart_from_the_training_ones(tiny_model, tiny_sets):
+    """compile and inference_batch only compute features: they are InferenceSettings, not
+    TrainSettings (so a change reruns the features, not the training)."""
+    train_only = {f.name for f in dataclasses.fields(TrainSettings)}
+    inference = {f.name for f in dataclasses.fields(InferenceSettings)}
+    assert {"compile", "inference_batch"} <= inference and not {"compile",
+                                                                  "inference_batch"} & train_only
+    assert inference - {"compile", "inference_batch"} <= train_only  # arch and bf16 shared
+    with pytest.raises(ConfigError, match=r"TrainSettings: unknown settings \['compile'\]"):
+        TrainSettings.from_config({"compile": "auto"})
+    settings = InferenceSettings(width=TINY.width, fc=TINY.fc, batch_norm=TINY.batch_norm,
+                                 bf16=False, compile=False, inference_batch=48)
+    assert settings.arch == TINY.arch
+    pixels = tiny_sets[1].pixels[:100]
+    features, bf16, compiled = embed_with_settings(tiny_model[0], pixels, torch.device("cpu"),
+                                                   settings)
+    assert (bf16, compiled) == (False, False) and features.shape == (100, 1000)
+    np.testing.assert_allclose(features, embed(tiny_model[0], pixels, torch.device("cpu")),
+                               rtol=1e-4, atol=1e-5)
 
 
 def test_compile_auto_compiles_only_where_it_can_and_pays(monkeypatch):

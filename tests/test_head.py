@@ -1,15 +1,16 @@
-"""The MS-DoAS head and the evaluation: shapes, input order, separability, metrics, training."""
+"""The MS-DoAS head (msdoas.head): shapes, input order, separability, training, files and
+batched scoring."""
 
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 import pytest
 import torch
 
-from msdoas.evaluation import best_of, counts_at, max_accuracy, roc_table, sweep
-from msdoas.head import (FeatureBank, HeadArch, HeadInference, HeadSettings, MSDoASHead,
-                         TrackletFeatures, load_head, save_head, score, train_head)
+from msdoas.roc import max_accuracy
+from msdoas.features import FeatureBank, TrackletFeatures
+from msdoas.head import (HeadArch, HeadSettings, MSDoASHead, load_head, save_head, score,
+                         train_head)
 from msdoas.modelio import ModelFileError
 from msdoas.tracklets import TrackletSettings, build_index, generate, to_table
 from test_tracklets import make_world
@@ -34,30 +35,6 @@ def test_shapes_and_pairwise_matrix(contrast):
     for a in range(3):
         one = torch.softmax(head.contrast(dets, agents[a].expand(4, -1)), dim=1)[:, 1]
         torch.testing.assert_close(matrix[a], one)
-
-
-@pytest.mark.parametrize("contrast", ["interaction", "concat"])
-def test_inference_path_equals_the_heads_forward(contrast):
-    """The tracker's HeadInference (split weights, NumPy, one torch.lstm call, padded
-    batch) gives the module's own values; its bf16 LSTM stays within bf16 rounding."""
-    torch.manual_seed(3)
-    head = MSDoASHead(HeadArch(feature_dim=D, hidden=16, contrast=contrast)).eval()
-    dets, histories = torch.randn(4, D), torch.randn(3, T, D)
-    fast = HeadInference(head)
-    projected = fast.project(histories.numpy().reshape(-1, D)).reshape(3, T, -1)
-    agents = fast.encode(fast.history_entries(projected))  # 3 tracks, padded to 8
-    with torch.no_grad():
-        want_agents = head.encode_agents(histories).numpy()
-        want = head.doas_matrix(dets, head.encode_agents(histories)).numpy()
-    np.testing.assert_allclose(agents, want_agents, rtol=1e-5, atol=1e-6)
-    p = fast.project(dets.numpy())
-    np.testing.assert_allclose(fast.doas_matrix(p, agents), want, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(fast.pair_doas(p[[2, 0]], agents[[1, 2]]),
-                               want[[1, 2], [2, 0]], rtol=1e-5, atol=1e-6)
-    rounded = HeadInference(head, bf16=True)
-    entries = rounded.history_entries(projected)
-    assert entries.dtype == np.int16  # bf16 bit patterns
-    np.testing.assert_allclose(rounded.encode(entries), want_agents, atol=0.03)
 
 
 def test_lstm_reads_x1_first():
@@ -94,52 +71,6 @@ def test_literal_concat_head_is_separable_and_the_default_is_not():
     with torch.no_grad():
         matrix = default.doas_matrix(dets, default.encode_agents(histories)).numpy()
     assert len({tuple(np.argsort(row)) for row in matrix}) > 1
-
-
-# ------------------------------------------------------------------ metrics
-
-
-def test_confusion_counts_hand_computed():
-    scores = np.array([0.9, 0.8, 0.7, 0.6, 0.6, 0.3])
-    labels = np.array([1, 0, 1, 1, 0, 0])
-    tp, fp, tn, fn = counts_at(scores, labels, np.array([0.95, 0.75, 0.6, 0.0]))
-    assert tp.tolist() == [0, 1, 3, 3] and fp.tolist() == [0, 1, 2, 3]
-    assert tn.tolist() == [3, 2, 1, 0] and fn.tolist() == [3, 2, 0, 0]
-    table = roc_table(scores, labels)
-    at = table[table["grid"] & np.isclose(table["threshold"], 0.6)].iloc[0]
-    assert (at["tp"], at["fp"], at["tn"], at["fn"]) == (3, 2, 1, 0)
-    assert at["tpr"] == 1.0 and at["fpr"] == pytest.approx(2 / 3)
-    assert at["ppv"] == pytest.approx(3 / 5) and at["f1"] == pytest.approx(2 * 3 / (6 + 2))
-    assert at["accuracy"] == pytest.approx(4 / 6)
-    # Every ROC point appears: one per distinct score, plus +inf.
-    assert sorted(table.loc[~table["grid"], "threshold"].tolist())[:-1] == [0.3, 0.6, 0.7,
-                                                                           0.8, 0.9]
-    assert set(np.round(table.loc[table["grid"], "threshold"], 2)) == set(
-        np.round(np.arange(0, 1.0001, 0.05), 2))
-
-
-def test_metrics_match_reference_formulas_on_random_scores():
-    rng = np.random.default_rng(0)
-    labels = rng.random(400) < 0.5
-    scores = np.round(np.clip(labels * 0.3 + rng.normal(0.4, 0.2, 400), 0, 1), 2)  # ties
-    table = roc_table(scores, labels)
-    for _, row in table[np.isfinite(table["threshold"])].iterrows():
-        predicted = scores >= row["threshold"]
-        tp = int((predicted & labels).sum())
-        fp = int((predicted & ~labels).sum())
-        assert (row["tp"], row["fp"]) == (tp, fp)
-        assert row["accuracy"] == pytest.approx((tp + (~predicted & ~labels).sum()) / 400)
-    # AUC is the Mann-Whitney statistic (ties count one half).
-    pos, neg = scores[labels], scores[~labels]
-    greater = (pos[:, None] > neg[None, :]).mean() + 0.5 * (pos[:, None] == neg[None, :]).mean()
-    assert table["auc"].iloc[0] == pytest.approx(greater)
-    accuracy, threshold = best_of(table, "accuracy")
-    assert accuracy == pytest.approx(max_accuracy(scores, labels)[0])
-    assert accuracy == pytest.approx(((scores >= threshold) == labels).mean())
-    best = max(((scores >= t) == labels).mean() for t in np.unique(scores))
-    assert accuracy == pytest.approx(best)
-    s = sweep(scores, labels)
-    assert s.tp[-1] == labels.sum() and s.fp[-1] == (~labels).sum()
 
 
 # ------------------------------------------------------------------ training
@@ -203,16 +134,6 @@ def test_head_files_round_trip_and_refuse_a_mismatch(tmp_path):
     (tmp_path / "truncated.pt").write_bytes((tmp_path / "h.pt").read_bytes()[:200])
     with pytest.raises(ModelFileError, match="truncated.pt"):
         load_head(tmp_path / "truncated.pt")
-
-
-def test_feature_bank_resolves_rows_per_sequence():
-    bank = FeatureBank({"B": np.ones((2, 3), np.float32), "A": np.zeros((4, 3), np.float32)})
-    table = pd.DataFrame({"label": [1], "seq": [np.array(["B", "A"])],
-                          "crop_index": [np.array([1, 3])]})
-    data = bank.resolve(table)
-    assert data.rows.tolist() == [[5, 3]]
-    x0, history = bank.gather(data.rows)
-    assert x0.tolist() == [[1, 1, 1]] and history.tolist() == [[[0, 0, 0]]]
 
 
 @pytest.mark.parametrize("contrast", ["interaction", "concat"])

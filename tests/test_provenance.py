@@ -1,17 +1,12 @@
-"""Code versions of the rules and the benchmark table: what makes incremental rebuilds and
-the performance figures trustworthy."""
+"""Code versions of the rules: what makes incremental rebuilds trustworthy."""
 
 from __future__ import annotations
 
 import shutil
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
 import pytest
 
-from msdoas import benchmarks, detections
-from msdoas.errors import MsdoasError
 from msdoas.provenance import PACKAGE_DIR, code_version, stage_modules
 
 
@@ -24,19 +19,35 @@ def package_copy(tmp_path) -> Path:
 
 def test_stage_modules_follow_imports_and_leave_unused_modules_out():
     track = stage_modules("track")
-    assert {"msdoas.tracker", "msdoas.metrics", "msdoas.mot", "msdoas.doas"} <= set(track)
+    # cli -> tracking.run -> tracking.tracker -> tracking.matching, boxes; -> appearance ->
+    # doas; the package __init__ files come along.
+    assert {"msdoas.tracking", "msdoas.tracking.run", "msdoas.tracking.tracker",
+            "msdoas.tracking.matching", "msdoas.tracking.appearance", "msdoas.boxes",
+            "msdoas.mot", "msdoas.doas"} <= set(track)
     assert "msdoas.synth" not in track and "msdoas.plots" not in track
+    assert "msdoas.metrics" not in track  # the tracker's IoU lives in msdoas.boxes
+    assert {"msdoas.metrics", "msdoas.boxes"} <= set(stage_modules("mot-metrics"))
     synth = stage_modules("synth")
     assert {"msdoas.synth", "msdoas.synth.render", "msdoas.synth.world"} <= set(synth)
-    assert "msdoas.tracker" not in synth
+    assert "msdoas.tracking.tracker" not in synth and "msdoas.tracking" not in synth
     with pytest.raises(KeyError, match="no command 'nonsense'"):
         code_version("nonsense")
+
+
+def test_an_edit_of_the_head_does_not_rerun_the_embedding_or_the_previews():
+    # The ROC maths the embedding uses for model selection lives apart from the 5x5
+    # evaluation (which scores heads), so the head's code is not the embedding's.
+    for command in ("train-embedding", "embed", "embed-detections", "preview", "overlay",
+                    "crops", "tracklets"):
+        assert "msdoas.head" not in stage_modules(command), command
+    for command in ("train-head", "evaluate", "track"):
+        assert "msdoas.head" in stage_modules(command), command
 
 
 def test_code_version_changes_with_code_not_with_comments(package_copy):
     before = {c: code_version(c, package_copy) for c in ("track", "synth", "tables")}
     assert before == {c: code_version(c) for c in before}  # a copy hashes the same
-    tracker = package_copy / "tracker.py"
+    tracker = package_copy / "tracking" / "tracker.py"
     tracker.write_text(tracker.read_text() + "\n# only a comment\n")
     assert code_version("track", package_copy) == before["track"]
     tracker.write_text(tracker.read_text() + "\nEDITED = 1\n")
@@ -50,52 +61,7 @@ def test_code_version_changes_with_code_not_with_comments(package_copy):
     assert code_version("tables", package_copy) != before["tables"]
 
 
-def _record(path: Path, seconds: float, rss: float) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("s\th:m:s\tmax_rss\tmax_vms\tmax_uss\tmax_pss\tio_in\tio_out\tmean_load"
-                    f"\tcpu_time\n{seconds}\t0:00:01\t{rss}\t1\t1\t1\t0\t0\t50\t{seconds / 2}\n")
-
-
-def test_benchmark_table_sums_per_rule(tmp_path):
-    root = tmp_path / "benchmarks"
-    _record(root / "tracking" / "msdoas" / "SYN-08-DPM.tsv", 2.0, 300.0)
-    _record(root / "tracking" / "motion" / "SYN-08-DPM.tsv", 1.0, 100.0)
-    _record(root / "tracking" / "metrics_msdoas.tsv", 5.0, 200.0)
-    _record(root / "heads" / "concat-TR5.tsv", 7.0, 900.0)
-    _record(root / "heads" / "TR1.tsv", 3.0, 800.0)
-    table = benchmarks.write_table(root, tmp_path / "b.csv", tmp_path / "b.md")
-    rows = table.set_index("rule")
-    assert rows.loc["track", "jobs"] == 2 and rows.loc["track", "wall_s"] == 3.0
-    assert rows.loc["track", "max_rss_mb"] == 300.0 and rows.loc["track", "cpu_s"] == 1.5
-    assert rows.loc["mot_metrics", "jobs"] == 1
-    assert rows.loc["train_literal_head", "wall_s"] == 7.0
-    assert rows.loc["train_head", "wall_s"] == 3.0
-    assert table["rule"].iloc[-1] == "TOTAL" and rows.loc["TOTAL", "wall_s"] == 18.0
-    assert pd.read_csv(tmp_path / "b.csv").shape == table.shape
-    assert "| train_literal_head | 1 | 7.0 |" in (tmp_path / "b.md").read_text()
-    (root / "broken.tsv").write_text("not a record\n")
-    with pytest.raises(MsdoasError, match="broken.tsv: not a Snakemake benchmark record"):
-        benchmarks.read_records(root)
-
-
-def test_detection_features_round_trip_and_refuse_another_det_file(tmp_path):
-    det = pd.DataFrame({"frame": [1, 1, 2], "id": -1, "x": [1.0, 5.0, 2.0],
-                        "y": [1.0, 2.0, 3.0], "w": [10.0, 12.0, 10.0],
-                        "h": [20.0, 24.0, 20.0], "score": [0.9, 0.2, 0.8]})
-    features = np.random.default_rng(0).normal(size=(3, 1000)).astype(np.float32)
-    path = tmp_path / "d.parquet"
-    detections.write_detection_features(path, det, features)
-    stored = pd.read_parquet(path)
-    assert stored["det_row"].tolist() == [0, 1, 2]
-    np.testing.assert_array_equal(detections.read_detection_features(path, det), features)
-    moved = det.assign(x=det["x"] + 1)
-    with pytest.raises(MsdoasError, match="not those of the det.txt"):
-        detections.read_detection_features(path, moved)
-    with pytest.raises(MsdoasError, match="not a detection features file"):
-        (tmp_path / "bad.parquet").write_bytes(b"PAR1 nothing")
-        detections.read_detection_features(tmp_path / "bad.parquet", det)
-
-
-def test_detections_feature_size_is_the_embeddings():
-    from msdoas.embedding import FEATURE_DIM
-    assert detections.FEATURE_DIM == FEATURE_DIM
+def test_every_command_has_a_code_version():
+    from msdoas.cli import _commands
+    versions = {c.name: code_version(c.name) for c in _commands()}
+    assert all(len(v) == 12 and int(v, 16) >= 0 for v in versions.values())

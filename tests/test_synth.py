@@ -11,6 +11,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from msdoas import mot
+from msdoas.errors import ConfigError
 from msdoas.synth import SynthSettings, build_world, generate_sequence, plan_sequences
 from msdoas.synth.appearance import make_lookalike, sample_appearance
 from msdoas.synth.render import Sprite, compose, draw_person, place, visible_box
@@ -57,15 +58,20 @@ def test_layout_is_motchallenge_and_readers_accept_it(small_synth):
     assert stats[0].identities == len(np.unique(copies[0].read_gt()["id"]))
 
 
-def test_same_seed_gives_byte_identical_files(small_synth, tmp_path):
-    root, settings, plans, _ = small_synth
-    generate_sequence(plans[0], settings, 5, tmp_path, progress=False)
-    for det in settings.detectors:
-        a = root / "train" / f"{plans[0].name}-{det}"
-        b = tmp_path / "train" / f"{plans[0].name}-{det}"
+def _assert_same_files(root_a, root_b, name: str, detectors) -> None:
+    """Every detector copy of train sequence ``name`` has the same files under both roots."""
+    for det in detectors:
+        a = root_a / "train" / f"{name}-{det}"
+        b = root_b / "train" / f"{name}-{det}"
         for rel in ("gt/gt.txt", "det/det.txt", "seqinfo.ini", "img1/000001.jpg",
                     "img1/000060.jpg"):
             assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+
+
+def test_same_seed_gives_byte_identical_files(small_synth, tmp_path):
+    root, settings, plans, _ = small_synth
+    generate_sequence(plans[0], settings, 5, tmp_path, progress=False)
+    _assert_same_files(root, tmp_path, plans[0].name, settings.detectors)
     other = tmp_path / "other"
     generate_sequence(plan_sequences(settings, 6)[0], settings, 6, other, progress=False)
     assert (other / "train" / f"{plans[0].name}-FRCNN" / "gt" / "gt.txt").read_bytes() != \
@@ -150,5 +156,23 @@ def test_lookalikes_differ_in_exactly_one_small_detail():
 
 
 def test_settings_reject_unknown_keys():
-    with pytest.raises(KeyError, match="unknown SynthSettings settings"):
+    with pytest.raises(ConfigError, match=r"SynthSettings: unknown settings \['frame'\]. "
+                                          "Allowed: train_sequences"):
         SynthSettings.from_config({"frame": [1, 2]})
+
+
+def test_a_planned_job_generates_the_same_files(small_synth, tmp_path):
+    """What the rule runs (one planned sequence as JSON) equals generating it directly."""
+    from msdoas.synth import generate_job, job_to_json
+    root, settings, plans, _ = small_synth
+    generate_job(job_to_json(plans[0], settings, 5), tmp_path, progress=False)
+    _assert_same_files(root, tmp_path, plans[0].name, settings.detectors)
+
+
+def test_generate_named_refuses_an_unplanned_sequence(tmp_path):
+    from msdoas.config import load_config
+    from msdoas.synth import generate_named
+    with pytest.raises(ConfigError, match=r"unknown sequence\(s\) \['SYN-99'\]; planned: "
+                                          "SYN-01, SYN-02"):
+        generate_named(load_config(), tmp_path, ["SYN-99"], progress=False)
+    assert not any(tmp_path.iterdir())

@@ -216,3 +216,41 @@ def test_the_label_check_catches_a_broken_tracklet(world):
     with pytest.raises(AssertionError, match="mode rule"):  # an "intruder" that is the agent
         _check_labels(index, arrays.positions, agent, is_positive,
                       np.r_[cells, first_negative * (T + 1) + agent_column], T)
+
+
+def test_settings_from_config_sort_the_sizes_and_refuse_unknown_keys():
+    from msdoas.errors import ConfigError
+    settings = TrackletSettings.from_config({"T": 15, "sizes": {"val": 1, "train": 3,
+                                                                "test": 2}})
+    assert settings.sizes == (("test", 2), ("train", 3), ("val", 1)) and settings.size("val") == 1
+    with pytest.raises(ConfigError, match=r"TrackletSettings: unknown settings \['M'\]"):
+        TrackletSettings.from_config({"M": 3})
+
+
+def test_the_stage_builds_and_summarises_sets_from_crops_files(world, tmp_path):
+    from msdoas.crops import write_crops
+    from msdoas.tracklets import make_tracklet_set, summarise_sets
+    crops, identities = world
+    paths = []
+    for seq, part in crops.groupby("seq"):
+        meta = pd.DataFrame({"seq": seq, "frame": part["frame"].to_numpy(np.int32),
+                             "id": part["id"].to_numpy(np.int32), "x": 1.0, "y": 1.0,
+                             "w": 10.0, "h": 20.0,
+                             "visibility": np.ones(len(part), np.float32)})
+        paths.append(tmp_path / f"{seq}.parquet")
+        write_crops(paths[-1], meta, np.zeros((len(part), 128, 64, 3), np.uint8))
+    split = tmp_path / "split.parquet"
+    identities.to_parquet(split, index=False)
+    settings = TrackletSettings(T=15, F=16, S=3, N=4,
+                                sizes=(("test", 200), ("train", 300), ("val", 100)))
+    outs = []
+    for name in ("TR4", "VAL2"):
+        outs.append(tmp_path / f"{name}.parquet")
+        table = make_tracklet_set(name, paths, split, outs[-1], settings, seed=1)
+        assert table.equals(build_set(name, crops, identities, settings, seed=1))
+        assert read_tracklets(outs[-1]).equals(table.to_pandas())
+    summary = summarise_sets(outs, tmp_path / "summary.csv", settings)
+    assert summary["set"].tolist() == ["TR4", "VAL2"]
+    assert summary["tracklets"].tolist() == [300, 100]
+    assert (summary["positives"] == summary["negatives"]).all()
+    assert pd.read_csv(tmp_path / "summary.csv").shape == summary.shape

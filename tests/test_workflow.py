@@ -143,10 +143,19 @@ def test_small_run_then_incremental_rebuilds(small_run):
     # A tracker setting reruns only tracking and its metrics.
     assert dry_run_with("tracker", "max_age", 10) == {"track": 9, "mot_metrics": 3,
                                                       **tracking}
+    # Each job's settings are only what it reads (msdoas.settings): the overlay's frames
+    # rerun the overlay alone.
+    assert dry_run_with("tracker", "overlay_frames", 10) == {"tracking_overlay": 1,
+                                                             "benchmark_table": 1, "all": 1}
+    # A detector's score thresholds rerun only that detector's copies (three variants).
+    scores = yaml.safe_load(SMALL_CONFIG.read_text())["tracker"]["detector_scores"]
+    assert dry_run_with("tracker", "detector_scores", {**scores, "DPM": [-0.5, 0.3]}) == {
+        "track": 3, "mot_metrics": 3, "mot_comparison": 1, "benchmark_table": 1, "all": 1}
     # Edits of the code: a copy of the project with one module changed (Snakemake imports
     # the package beside the Snakefile) reruns what runs that module; a comment, nothing.
     def dry_run_with_edited(module: str, addition: str) -> dict[str, int]:
-        project = Path(tempfile.mkdtemp(prefix=f"edited-{module}-", dir=tmp_path))
+        project = Path(tempfile.mkdtemp(prefix=f"edited-{module.replace('/', '-')}-",
+                                        dir=tmp_path))
         for part in ("Snakefile", "config.yaml"):
             shutil.copy(PROJECT / part, project / part)
         for part in ("workflow", "msdoas"):
@@ -158,11 +167,14 @@ def test_small_run_then_incremental_rebuilds(small_run):
                             snakefile=project / "Snakefile")
         return job_counts(out.stdout)
 
-    assert dry_run_with_edited("tracker", "\n# a comment\n") == {}
-    assert dry_run_with_edited("tracker", "\nEDITED = True\n") == {
+    assert dry_run_with_edited("tracking/tracker", "\n# a comment\n") == {}
+    assert dry_run_with_edited("tracking/tracker", "\nEDITED = True\n") == {
+        "track": 9, "mot_metrics": 3, **tracking}
+    # boxes.py (IoU) is read by the tracker and the metrics; metrics.py by the metrics only.
+    assert dry_run_with_edited("boxes", "\nEDITED = True\n") == {
         "track": 9, "mot_metrics": 3, **tracking}
     assert dry_run_with_edited("metrics", "\nEDITED = True\n") == {
-        "track": 9, "mot_metrics": 3, **tracking}
+        "mot_metrics": 3, "mot_comparison": 1, "benchmark_table": 1, "all": 1}
     # tracklets.py: the sets, the heads that learn from them and their evaluations; the
     # trackers only through the retrained head.
     assert dry_run_with_edited("tracklets", "\nEDITED = True\n") == {

@@ -29,13 +29,13 @@ from msdoas.synth.render import (compose, draw_occluder, draw_person, place,
                                  render_background, visible_box)
 from msdoas.synth.world import FACINGS, Camera, Entity, WorldSettings, make_camera, simulate
 
-from msdoas.config import settings_from_section
+from msdoas.config import StageSettings
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class SynthSettings:
+class SynthSettings(StageSettings):
     """The ``synth`` section of config.yaml (see workflow/schemas/config.schema.yaml)."""
 
     train_sequences: int = 7
@@ -52,9 +52,6 @@ class SynthSettings:
     jpeg_quality: int = 88
     detectors: tuple[str, ...] = ("DPM", "FRCNN", "SDP")
 
-    @classmethod
-    def from_config(cls, section: dict[str, Any]) -> "SynthSettings":
-        return settings_from_section(cls, section, strict=True)
 
 
 @dataclass(frozen=True)
@@ -261,3 +258,28 @@ def generate_sequence(plan: SequencePlan, settings: SynthSettings, seed: int,
     log.info("%s: %d frames, %d identities, %d gt boxes, detections %s, %.1f s", plan.name,
              stats.frames, stats.identities, stats.gt_boxes, counts, stats.seconds)
     return stats
+
+
+# --------------------------------------------------------------------------- stage entries
+
+
+def generate_job(job: str, root: str | Path, progress: bool = True) -> SequenceStats:
+    """Stage synth as the rule runs it: one fully planned sequence (:func:`job_to_json`)."""
+    plan, settings, seed = job_from_json(job)
+    return generate_sequence(plan, settings, seed, root, progress=progress)
+
+
+def generate_named(config: dict[str, Any], root: str | Path, names: list[str] | None = None,
+                   seed: int | None = None, progress: bool = True) -> list[SequenceStats]:
+    """Stage synth by hand: the config's planned sequences ``names`` (default all)."""
+    from msdoas.errors import ConfigError
+    seed = config["seed"] if seed is None else seed
+    settings = SynthSettings.from_config(config["synth"])
+    plans = plan_sequences(settings, seed)
+    wanted = set(names or [p.name for p in plans])
+    unknown = wanted - {p.name for p in plans}
+    if unknown:
+        raise ConfigError(f"unknown sequence(s) {sorted(unknown)}; planned: "
+                          f"{', '.join(p.name for p in plans)}")
+    return [generate_sequence(plan, settings, seed, root, progress=progress)
+            for plan in plans if plan.name in wanted]

@@ -99,6 +99,165 @@ def _apply_torso_pattern(canvas: _Canvas, torso: list[tuple[float, float]], app:
     canvas.image[rows[on], cols[on]] = app.pattern_colour
 
 
+_DARK = 0.78  # shade of the far arm and leg in side view, so the limbs read as two
+
+
+@dataclass(frozen=True)
+class _Figure:
+    """One pedestrian being drawn: its canvas, look and the proportions every body part is
+    measured from (all lengths are fractions of the person's pixel height ``h``)."""
+
+    canvas: _Canvas
+    app: Appearance
+    h: float
+    cx: float  # patch column of the body's centre line
+    y0: float  # patch row of the top of the head
+    swing: float  # walk-cycle swing of the limbs, in [-1, 1]
+    leg_t: float  # leg thickness in pixels
+    arm_t: float  # arm thickness in pixels
+
+    def Y(self, fraction: float) -> float:
+        """Patch row at ``fraction`` of the body height below the top of the head."""
+        return self.y0 + fraction * self.h
+
+
+def _draw_leg(fig: _Figure, hip: tuple[float, float], end: tuple[float, float],
+              shade: float) -> None:
+    """One leg from hip to foot in trousers, shorts or bare (skirt), with its shoe."""
+    app, canvas, h, leg_t = fig.app, fig.canvas, fig.h, fig.leg_t
+    legwear = _shade(app.legwear_colour, shade)
+    skin = _shade(app.skin, shade)
+    if app.legwear == "trousers":
+        canvas.line(hip, end, leg_t, legwear)
+    else:
+        knee = (hip[0] + 0.45 * (end[0] - hip[0]), hip[1] + 0.45 * (end[1] - hip[1]))
+        canvas.line(knee, end, leg_t * 0.85, skin)
+        if app.legwear == "shorts":
+            canvas.line(hip, knee, leg_t * 1.1, legwear)
+        else:
+            canvas.line(hip, knee, leg_t * 0.85, skin)
+    canvas.ellipse((end[0], end[1] + 0.005 * h), (0.045 * h, 0.02 * h),
+                   _shade(app.shoes, shade))
+
+
+def _draw_arm(fig: _Figure, shoulder: tuple[float, float], hand: tuple[float, float],
+              shade: float) -> None:
+    """One arm from shoulder to hand in long or short sleeves, with its hand."""
+    app, canvas, h, arm_t = fig.app, fig.canvas, fig.h, fig.arm_t
+    shirt = _shade(app.shirt, shade)
+    if app.long_sleeves:
+        canvas.line(shoulder, hand, arm_t, shirt)
+    else:
+        elbow = ((shoulder[0] + hand[0]) / 2, (shoulder[1] + hand[1]) / 2)
+        canvas.line(elbow, hand, arm_t * 0.85, _shade(app.skin, shade))
+        canvas.line(shoulder, elbow, arm_t * 1.1, shirt)
+    canvas.ellipse(hand, (0.022 * h, 0.022 * h), _shade(app.skin, shade))
+
+
+def _draw_side_view(fig: _Figure, d: float) -> None:
+    """A person seen from the side, walking towards +x for d = 1 and -x for d = -1:
+    the far limbs first and darker, then torso and accessories, then the near limbs
+    and the head, so each part covers what it hides in reality."""
+    app, canvas, h, cx, Y = fig.app, fig.canvas, fig.h, fig.cx, fig.Y
+    b = app.build
+    hip = (cx, Y(0.52))
+    leg_len = 0.46 * h
+    angle = 0.42 * fig.swing
+    front_end = (hip[0] + d * leg_len * math.sin(angle), hip[1] + leg_len * math.cos(angle))
+    back_end = (hip[0] - d * leg_len * math.sin(angle), hip[1] + leg_len * math.cos(angle))
+    shoulder = (cx + d * 0.01 * h, Y(0.18))
+    arm_len = 0.33 * h
+    arm_angle = 0.5 * fig.swing
+    front_hand = (shoulder[0] - d * arm_len * math.sin(arm_angle),
+                  shoulder[1] + arm_len * math.cos(arm_angle))
+    back_hand = (shoulder[0] + d * arm_len * math.sin(arm_angle),
+                 shoulder[1] + arm_len * math.cos(arm_angle))
+    _draw_arm(fig, shoulder, back_hand, _DARK)
+    _draw_leg(fig, hip, back_end, _DARK)
+    half_s, half_h = 0.085 * h * b, 0.075 * h * b
+    if app.backpack is not None:
+        canvas.rect(cx - d * (half_s + 0.075 * h), Y(0.18), cx - d * half_s * 0.8, Y(0.42),
+                    app.backpack)
+    _draw_skirt_and_torso(fig, half_s, half_h, 1.5)
+    if app.logo is not None:
+        canvas.rect(cx + d * 0.02 * h, Y(0.22), cx + d * 0.065 * h, Y(0.27), app.logo)
+    _draw_leg(fig, hip, front_end, 1.0)
+    _draw_arm(fig, shoulder, front_hand, 1.0)
+    if app.bag is not None:
+        canvas.rect(front_hand[0] - 0.04 * h, front_hand[1], front_hand[0] + 0.04 * h,
+                    front_hand[1] + 0.1 * h, app.bag)
+    head = (cx + d * 0.012 * h, Y(0.068))
+    if app.long_hair:
+        canvas.poly([(head[0] - d * 0.01 * h, Y(0.03)), (head[0] - d * 0.06 * h, Y(0.05)),
+                     (head[0] - d * 0.06 * h, Y(0.2)), (head[0] - d * 0.01 * h, Y(0.2))],
+                    app.hair)
+    canvas.ellipse(head, (0.048 * h, 0.062 * h), app.skin)
+    canvas.ellipse((head[0] - d * 0.006 * h, head[1] - 0.01 * h), (0.05 * h, 0.055 * h),
+                   app.hair, 180, 360)
+
+
+def _draw_skirt_and_torso(fig: _Figure, half_s: float, half_h: float, flare: float) -> None:
+    """A skirt (if any) under the torso and its pattern: shoulders ``half_s`` and hips
+    ``half_h`` wide on each side, the skirt widening by ``flare``."""
+    app, canvas, h, cx, Y = fig.app, fig.canvas, fig.h, fig.cx, fig.Y
+    if app.legwear == "skirt":
+        canvas.poly([(cx - half_h, Y(0.5)), (cx + half_h, Y(0.5)),
+                     (cx + half_h * flare, Y(0.72)), (cx - half_h * flare, Y(0.72))],
+                    app.legwear_colour)
+    torso = [(cx - half_s, Y(0.15)), (cx + half_s, Y(0.15)), (cx + half_h, Y(0.54)),
+             (cx - half_h, Y(0.54))]
+    canvas.poly(torso, app.shirt)
+    _apply_torso_pattern(canvas, torso, app, h)
+
+
+def _draw_front_view(fig: _Figure, toward: bool) -> None:
+    """A person seen from the front (``toward`` the camera) or the back: legs, torso,
+    arms, then the head; a backpack shows behind the torso from the front and on it from
+    the back, a logo and the face only from the front."""
+    app, canvas, h, cx, Y = fig.app, fig.canvas, fig.h, fig.cx, fig.Y
+    b = app.build
+    swing = fig.swing
+    lift = 0.02 * h * swing
+    hips = [(cx - 0.05 * h * b, Y(0.52)), (cx + 0.05 * h * b, Y(0.52))]
+    ends = [(cx - 0.055 * h * b, Y(0.975) - max(0.0, lift)),
+            (cx + 0.055 * h * b, Y(0.975) - max(0.0, -lift))]
+    half_s, half_h = 0.125 * h * b, 0.1 * h * b
+    for hip, end in zip(hips, ends):
+        _draw_leg(fig, hip, end, 1.0)
+    if app.backpack is not None and toward:
+        canvas.rect(cx - half_s * 0.9, Y(0.17), cx + half_s * 0.9, Y(0.4),
+                    _shade(app.backpack, _DARK))
+    _draw_skirt_and_torso(fig, half_s, half_h, 1.4)
+    if app.backpack is not None and not toward:
+        canvas.rect(cx - half_s * 0.75, Y(0.18), cx + half_s * 0.75, Y(0.43), app.backpack)
+    if app.logo is not None and toward:
+        canvas.rect(cx - 0.03 * h, Y(0.22), cx + 0.03 * h, Y(0.27), app.logo)
+    for side in (-1.0, 1.0):
+        shoulder = (cx + side * half_s * 0.95, Y(0.17))
+        hand = (cx + side * (half_s + 0.025 * h), Y(0.49) - side * 0.015 * h * swing)
+        _draw_arm(fig, shoulder, hand, 1.0)
+    if app.bag is not None:
+        hand = (cx + half_s + 0.025 * h, Y(0.5))
+        canvas.rect(hand[0] - 0.035 * h, hand[1], hand[0] + 0.045 * h, hand[1] + 0.1 * h,
+                    app.bag)
+    head = (cx, Y(0.068))
+    if app.long_hair:
+        canvas.rect(cx - 0.055 * h, Y(0.04), cx + 0.055 * h, Y(0.19), app.hair)
+    if toward:
+        canvas.ellipse(head, (0.05 * h, 0.062 * h), app.skin)
+        canvas.ellipse((head[0], head[1] - 0.012 * h), (0.052 * h, 0.052 * h), app.hair,
+                       180, 360)
+    else:
+        canvas.ellipse(head, (0.052 * h, 0.064 * h), app.hair)
+
+
+def _draw_hat(fig: _Figure) -> None:
+    """A hat (crown and a darker brim) on top of the head, drawn last over the hair."""
+    app, canvas, h, cx, Y = fig.app, fig.canvas, fig.h, fig.cx, fig.Y
+    canvas.rect(cx - 0.05 * h, Y(-0.005), cx + 0.05 * h, Y(0.035), app.hat)
+    canvas.rect(cx - 0.065 * h, Y(0.028), cx + 0.065 * h, Y(0.04), _shade(app.hat, 0.7))
+
+
 def draw_person(app: Appearance, height_px: float, facing: str, phase: float,
                 stride: float, gain: float = 1.0) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Draw one pedestrian; returns (image, mask, foot_x, foot_y) in patch pixels.
@@ -112,128 +271,15 @@ def draw_person(app: Appearance, height_px: float, facing: str, phase: float,
     canvas = _Canvas(height, width)
     cx = width / 2.0
     y0 = 3.0
-
-    def Y(fraction: float) -> float:
-        return y0 + fraction * h
-
     b = app.build
-    swing = math.sin(phase) * stride
-    dark = 0.78
-    leg_t = 0.085 * h * b
-    arm_t = 0.055 * h * b
-
-    def draw_leg(hip: tuple[float, float], end: tuple[float, float], shade: float) -> None:
-        legwear = _shade(app.legwear_colour, shade)
-        skin = _shade(app.skin, shade)
-        if app.legwear == "trousers":
-            canvas.line(hip, end, leg_t, legwear)
-        else:
-            knee = (hip[0] + 0.45 * (end[0] - hip[0]), hip[1] + 0.45 * (end[1] - hip[1]))
-            canvas.line(knee, end, leg_t * 0.85, skin)
-            if app.legwear == "shorts":
-                canvas.line(hip, knee, leg_t * 1.1, legwear)
-            else:
-                canvas.line(hip, knee, leg_t * 0.85, skin)
-        canvas.ellipse((end[0], end[1] + 0.005 * h), (0.045 * h, 0.02 * h),
-                       _shade(app.shoes, shade))
-
-    def draw_arm(shoulder: tuple[float, float], hand: tuple[float, float], shade: float) -> None:
-        shirt = _shade(app.shirt, shade)
-        if app.long_sleeves:
-            canvas.line(shoulder, hand, arm_t, shirt)
-        else:
-            elbow = ((shoulder[0] + hand[0]) / 2, (shoulder[1] + hand[1]) / 2)
-            canvas.line(elbow, hand, arm_t * 0.85, _shade(app.skin, shade))
-            canvas.line(shoulder, elbow, arm_t * 1.1, shirt)
-        canvas.ellipse(hand, (0.022 * h, 0.022 * h), _shade(app.skin, shade))
-
+    fig = _Figure(canvas=canvas, app=app, h=h, cx=cx, y0=y0, swing=math.sin(phase) * stride,
+                  leg_t=0.085 * h * b, arm_t=0.055 * h * b)
     if facing in ("left", "right"):
-        d = 1.0 if facing == "right" else -1.0
-        hip = (cx, Y(0.52))
-        leg_len = 0.46 * h
-        angle = 0.42 * swing
-        front_end = (hip[0] + d * leg_len * math.sin(angle), hip[1] + leg_len * math.cos(angle))
-        back_end = (hip[0] - d * leg_len * math.sin(angle), hip[1] + leg_len * math.cos(angle))
-        shoulder = (cx + d * 0.01 * h, Y(0.18))
-        arm_len = 0.33 * h
-        arm_angle = 0.5 * swing
-        front_hand = (shoulder[0] - d * arm_len * math.sin(arm_angle),
-                      shoulder[1] + arm_len * math.cos(arm_angle))
-        back_hand = (shoulder[0] + d * arm_len * math.sin(arm_angle),
-                     shoulder[1] + arm_len * math.cos(arm_angle))
-        draw_arm(shoulder, back_hand, dark)
-        draw_leg(hip, back_end, dark)
-        half_s, half_h = 0.085 * h * b, 0.075 * h * b
-        if app.backpack is not None:
-            canvas.rect(cx - d * (half_s + 0.075 * h), Y(0.18), cx - d * half_s * 0.8, Y(0.42),
-                        app.backpack)
-        if app.legwear == "skirt":
-            canvas.poly([(cx - half_h, Y(0.5)), (cx + half_h, Y(0.5)),
-                         (cx + half_h * 1.5, Y(0.72)), (cx - half_h * 1.5, Y(0.72))],
-                        app.legwear_colour)
-        torso = [(cx - half_s, Y(0.15)), (cx + half_s, Y(0.15)), (cx + half_h, Y(0.54)),
-                 (cx - half_h, Y(0.54))]
-        canvas.poly(torso, app.shirt)
-        _apply_torso_pattern(canvas, torso, app, h)
-        if app.logo is not None:
-            canvas.rect(cx + d * 0.02 * h, Y(0.22), cx + d * 0.065 * h, Y(0.27), app.logo)
-        draw_leg(hip, front_end, 1.0)
-        draw_arm(shoulder, front_hand, 1.0)
-        if app.bag is not None:
-            canvas.rect(front_hand[0] - 0.04 * h, front_hand[1], front_hand[0] + 0.04 * h,
-                        front_hand[1] + 0.1 * h, app.bag)
-        head = (cx + d * 0.012 * h, Y(0.068))
-        if app.long_hair:
-            canvas.poly([(head[0] - d * 0.01 * h, Y(0.03)), (head[0] - d * 0.06 * h, Y(0.05)),
-                         (head[0] - d * 0.06 * h, Y(0.2)), (head[0] - d * 0.01 * h, Y(0.2))],
-                        app.hair)
-        canvas.ellipse(head, (0.048 * h, 0.062 * h), app.skin)
-        canvas.ellipse((head[0] - d * 0.006 * h, head[1] - 0.01 * h), (0.05 * h, 0.055 * h),
-                       app.hair, 180, 360)
+        _draw_side_view(fig, 1.0 if facing == "right" else -1.0)
     else:
-        toward = facing == "toward"
-        lift = 0.02 * h * swing
-        hips = [(cx - 0.05 * h * b, Y(0.52)), (cx + 0.05 * h * b, Y(0.52))]
-        ends = [(cx - 0.055 * h * b, Y(0.975) - max(0.0, lift)),
-                (cx + 0.055 * h * b, Y(0.975) - max(0.0, -lift))]
-        half_s, half_h = 0.125 * h * b, 0.1 * h * b
-        for hip, end in zip(hips, ends):
-            draw_leg(hip, end, 1.0)
-        if app.backpack is not None and toward:
-            canvas.rect(cx - half_s * 0.9, Y(0.17), cx + half_s * 0.9, Y(0.4),
-                        _shade(app.backpack, dark))
-        if app.legwear == "skirt":
-            canvas.poly([(cx - half_h, Y(0.5)), (cx + half_h, Y(0.5)),
-                         (cx + half_h * 1.4, Y(0.72)), (cx - half_h * 1.4, Y(0.72))],
-                        app.legwear_colour)
-        torso = [(cx - half_s, Y(0.15)), (cx + half_s, Y(0.15)), (cx + half_h, Y(0.54)),
-                 (cx - half_h, Y(0.54))]
-        canvas.poly(torso, app.shirt)
-        _apply_torso_pattern(canvas, torso, app, h)
-        if app.backpack is not None and not toward:
-            canvas.rect(cx - half_s * 0.75, Y(0.18), cx + half_s * 0.75, Y(0.43), app.backpack)
-        if app.logo is not None and toward:
-            canvas.rect(cx - 0.03 * h, Y(0.22), cx + 0.03 * h, Y(0.27), app.logo)
-        for side in (-1.0, 1.0):
-            shoulder = (cx + side * half_s * 0.95, Y(0.17))
-            hand = (cx + side * (half_s + 0.025 * h), Y(0.49) - side * 0.015 * h * swing)
-            draw_arm(shoulder, hand, 1.0)
-        if app.bag is not None:
-            hand = (cx + half_s + 0.025 * h, Y(0.5))
-            canvas.rect(hand[0] - 0.035 * h, hand[1], hand[0] + 0.045 * h, hand[1] + 0.1 * h,
-                        app.bag)
-        head = (cx, Y(0.068))
-        if app.long_hair:
-            canvas.rect(cx - 0.055 * h, Y(0.04), cx + 0.055 * h, Y(0.19), app.hair)
-        if toward:
-            canvas.ellipse(head, (0.05 * h, 0.062 * h), app.skin)
-            canvas.ellipse((head[0], head[1] - 0.012 * h), (0.052 * h, 0.052 * h), app.hair,
-                           180, 360)
-        else:
-            canvas.ellipse(head, (0.052 * h, 0.064 * h), app.hair)
+        _draw_front_view(fig, facing == "toward")
     if app.hat is not None:
-        canvas.rect(cx - 0.05 * h, Y(-0.005), cx + 0.05 * h, Y(0.035), app.hat)
-        canvas.rect(cx - 0.065 * h, Y(0.028), cx + 0.065 * h, Y(0.04), _shade(app.hat, 0.7))
+        _draw_hat(fig)
     image = canvas.image
     if gain != 1.0:
         image = cv2.convertScaleAbs(image, alpha=gain)

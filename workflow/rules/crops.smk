@@ -12,8 +12,7 @@ rule crops:
     params:
         code=code_version("crops"),
         sequence_dir=lambda w: UNIQUE_BY_BASE[w.seq].path,
-        classes=" ".join(map(str, config["crops"]["classes"])),
-        min_visibility=config["crops"]["min_visibility"],
+        settings=settings_json(config, "crops"),
     threads: 1
     resources:
         mem_mb=2000,
@@ -24,7 +23,7 @@ rule crops:
         "results/logs/crops/{seq}.log",
     shell:
         "python -m msdoas crops --threads {threads} --sequence-dir {params.sequence_dir} --out {output}"
-        " --classes {params.classes} --min-visibility {params.min_visibility} 2> {log}"
+        " --settings {params.settings:q} 2> {log}"
 
 
 rule identity_split:
@@ -36,18 +35,15 @@ rule identity_split:
     params:
         code=code_version("split"),
         folders=" ".join(ref.split or "train" for ref in UNIQUE_SEQUENCES),
-        val_fraction=config["split"]["val_fraction"],
-        test_fraction=config["split"]["test_fraction"],
-        seed=config["seed"],
+        settings=settings_json(config, "split"),
     threads: 1
     resources:
         mem_mb=1000,
         runtime=10,
     benchmark:
-        "results/benchmarks/split/identities.tsv"
+        "results/benchmarks/identity_split/identities.tsv"
     log:
         "results/logs/split/identities.log",
     shell:
         "python -m msdoas split --crops {input} --folders {params.folders}"
-        " --val-fraction {params.val_fraction} --test-fraction {params.test_fraction}"
-        " --seed {params.seed} --out {output} 2> {log}"
+        " --settings {params.settings:q} --out {output} 2> {log}"

@@ -19,7 +19,7 @@ if SYNTHETIC:
             mem_mb=1500,
             runtime=30,
         benchmark:
-            "results/benchmarks/synth/{split}-{base}.tsv"
+            "results/benchmarks/synth_sequence/{split}-{base}.tsv"
         log:
             "results/logs/synth/{split}-{base}.log",
         shell:
@@ -44,7 +44,7 @@ rule preview:
     params:
         code=code_version("preview"),
         sequence_dir=lambda w: SEQUENCE_BY_NAME[w.seq].path,
-        frames=config["preview"]["frames"],
+        settings=settings_json(config, "preview"),
     threads: 1
     resources:
         mem_mb=1000,
@@ -55,4 +55,4 @@ rule preview:
         "results/logs/preview/{seq}.log",
     shell:
         "python -m msdoas preview --sequence-dir {params.sequence_dir} --out {output}"
-        " --frames {params.frames} 2> {log}"
+        " --settings {params.settings:q} 2> {log}"

@@ -11,7 +11,7 @@ rule train_embedding:
         history="results/embedding/training.csv",
     params:
         code=code_version("train-embedding"),
-        settings=pipeline.embedding_training_json(config),
+        settings=settings_json(config, "train-embedding"),
         seed=config["seed"],
         device=config["device"],
     threads: 2
@@ -20,7 +20,7 @@ rule train_embedding:
         runtime=360,
         gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
-        "results/benchmarks/embedding/train.tsv"
+        "results/benchmarks/train_embedding/train.tsv"
     log:
         "results/logs/embedding/train.log",
     shell:
@@ -38,7 +38,7 @@ rule embed_features:
         "results/features/{seq}.parquet",
     params:
         code=code_version("embed"),
-        settings=pipeline.embedding_inference_json(config),
+        settings=settings_json(config, "embed"),
         device=config["device"],
     threads: 1
     resources:
@@ -46,7 +46,7 @@ rule embed_features:
         runtime=60,
         gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
-        "results/benchmarks/features/{seq}.tsv"
+        "results/benchmarks/embed_features/{seq}.tsv"
     log:
         "results/logs/features/{seq}.log",
     shell:

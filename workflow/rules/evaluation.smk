@@ -28,7 +28,7 @@ rule evaluate_head:
         mem_mb=2000,
         runtime=30,
     benchmark:
-        "results/benchmarks/roc/{head}_TS{j}.tsv"
+        "results/benchmarks/evaluate_head/{head}_TS{j}.tsv"
     log:
         "results/logs/roc/{head}_TS{j}.log",
     shell:
@@ -50,7 +50,7 @@ rule evaluate_single_shot:
         mem_mb=2000,
         runtime=30,
     benchmark:
-        "results/benchmarks/roc/ssdoas_TS{j}.tsv"
+        "results/benchmarks/evaluate_single_shot/ssdoas_TS{j}.tsv"
     log:
         "results/logs/roc/ssdoas_TS{j}.log",
     shell:
@@ -95,7 +95,7 @@ rule roc_figures:
         mem_mb=1500,
         runtime=15,
     benchmark:
-        "results/benchmarks/figures/roc.tsv"
+        "results/benchmarks/roc_figures/roc.tsv"
     log:
         "results/logs/figures/roc.log",
     shell:

@@ -17,7 +17,7 @@ rule train_head:
         history="results/heads/TR{i}.csv",
     params:
         code=code_version("train-head"),
-        settings=lambda w: pipeline.head_settings_json(config, f"TR{w.i}"),
+        settings=lambda w: settings_json(config, "train-head", train_set=f"TR{w.i}"),
         seed=lambda w: config["seed"] + int(w.i),
     threads: 1
     resources:
@@ -25,7 +25,7 @@ rule train_head:
         runtime=180,
         gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
-        "results/benchmarks/heads/TR{i}.tsv"
+        "results/benchmarks/train_head/TR{i}.tsv"
     log:
         "results/logs/heads/TR{i}.log",
     shell:
@@ -45,7 +45,8 @@ rule train_literal_head:
         history="results/heads/concat-TR{i}.csv",
     params:
         code=code_version("train-head"),
-        settings=lambda w: pipeline.head_settings_json(config, f"TR{w.i}"),
+        settings=lambda w: settings_json(config, "train-head", train_set=f"TR{w.i}",
+                                         contrast="concat"),
         seed=lambda w: config["seed"] + int(w.i),
     threads: 1
     resources:
@@ -53,10 +54,10 @@ rule train_literal_head:
         runtime=180,
         gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
-        "results/benchmarks/heads/concat-TR{i}.tsv"
+        "results/benchmarks/train_literal_head/concat-TR{i}.tsv"
     log:
         "results/logs/heads/concat-TR{i}.log",
     shell:
-        "python -m msdoas train-head --threads {threads} --contrast concat --train {input.train} --val {input.val}"
+        "python -m msdoas train-head --threads {threads} --train {input.train} --val {input.val}"
         " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
         " --out-model {output.model} --out-history {output.history} 2> {log}"

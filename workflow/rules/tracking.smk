@@ -5,13 +5,14 @@
 
 import re
 
+from msdoas.mot import preferred_detector
+
 TRACKED = {ref.name: ref for ref in pipeline.tracked_sequences(config)}
 TRACKED_BY_BASE = pipeline.group_by_base(TRACKED.values())
 VARIANTS = config["tracker"]["variants"]
-TRACKER_JSON = json.dumps(config["tracker"], sort_keys=True)
 TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
-OVERLAY_SEQUENCE = next((n for n, r in TRACKED.items() if r.detector == "FRCNN"),
-                        next(iter(TRACKED), None))
+OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
+OVERLAY_SEQUENCE = next((n for n, r in TRACKED.items() if r.detector == OVERLAY_DETECTOR), None)
 MOT_TABLES = expand("results/tables/mot_{variant}.csv", variant=VARIANTS)
 TRACKING_TARGETS = []
 if TRACKED:
@@ -55,7 +56,7 @@ rule embed_detections:
         dirs=lambda w: " ".join(ref.path for ref in TRACKED_BY_BASE[w.tracked_base]),
         out=lambda w, output: " ".join(f"{output[0]}/{ref.name}.parquet"
                                        for ref in TRACKED_BY_BASE[w.tracked_base]),
-        settings=pipeline.embedding_inference_json(config),
+        settings=settings_json(config, "embed-detections"),
         device=config["device"],
     threads: 1
     resources:
@@ -63,7 +64,7 @@ rule embed_detections:
         runtime=60,
         gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
-        "results/benchmarks/detections/{tracked_base}.tsv"
+        "results/benchmarks/embed_detections/{tracked_base}.tsv"
     log:
         "results/logs/detections/{tracked_base}.log",
     shell:
@@ -82,8 +83,7 @@ rule track:
     params:
         code=code_version("track"),
         sequence_dir=lambda w: TRACKED[w.seq].path,
-        settings=TRACKER_JSON,
-        memory=config["tracklets"]["T"],
+        settings=lambda w: settings_json(config, "track", sequence=TRACKED[w.seq].name),
         options=tracking_options,
     threads: 1
     resources:
@@ -91,13 +91,13 @@ rule track:
         runtime=60,
         gpu=0,  # CUDA helps here: set 1 on GPU nodes (profiles/slurm, --set-resources)
     benchmark:
-        "results/benchmarks/tracking/{variant}/{seq}.tsv"
+        "results/benchmarks/track/{variant}/{seq}.tsv"
     log:
         "results/logs/tracking/{variant}/{seq}.log",
     shell:
         "python -m msdoas track --threads {threads} --variant {wildcards.variant} --sequence-dir"
         " {params.sequence_dir} {params.options} --settings {params.settings:q}"
-        " --memory {params.memory} --out {output} 2> {log}"
+        " --out {output} 2> {log}"
 
 
 rule mot_metrics:
@@ -117,7 +117,7 @@ rule mot_metrics:
         mem_mb=2000,
         runtime=60,
     benchmark:
-        "results/benchmarks/tracking/metrics_{variant}.tsv"
+        "results/benchmarks/mot_metrics/{variant}.tsv"
     log:
         "results/logs/tracking/metrics_{variant}.log",
     shell:
@@ -140,7 +140,7 @@ rule mot_comparison:
         mem_mb=500,
         runtime=10,
     benchmark:
-        "results/benchmarks/tracking/comparison.tsv"
+        "results/benchmarks/mot_comparison/comparison.tsv"
     log:
         "results/logs/tracking/comparison.log",
     shell:
@@ -161,15 +161,15 @@ if TRACKED:
         params:
             code=code_version("overlay"),
             sequence_dir=TRACKED[OVERLAY_SEQUENCE].path,
-            frames=config["tracker"]["overlay_frames"],
+            settings=settings_json(config, "overlay"),
         threads: 1
         resources:
             mem_mb=1000,
             runtime=15,
         benchmark:
-            "results/benchmarks/tracking/overlay.tsv"
+            "results/benchmarks/tracking_overlay/overlay.tsv"
         log:
             "results/logs/tracking/overlay.log",
         shell:
             "python -m msdoas overlay --sequence-dir {params.sequence_dir} --results"
-            " {input.results} --frames {params.frames} --out {output} 2> {log}"
+            " {input.results} --settings {params.settings} --out {output} 2> {log}"

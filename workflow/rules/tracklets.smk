@@ -17,7 +17,7 @@ rule tracklets:
         "results/tracklets/{tset}.parquet",
     params:
         code=code_version("tracklets"),
-        settings=json.dumps(config["tracklets"], sort_keys=True),
+        settings=settings_json(config, "tracklets"),
         seed=config["seed"],
     threads: 1
     resources:
@@ -40,13 +40,13 @@ rule tracklet_summary:
         "results/tracklets/summary.csv",
     params:
         code=code_version("tracklet-summary"),
-        settings=json.dumps(config["tracklets"], sort_keys=True),
+        settings=settings_json(config, "tracklet-summary"),
     threads: 1
     resources:
         mem_mb=2000,
         runtime=10,
     benchmark:
-        "results/benchmarks/tracklets/summary.tsv"
+        "results/benchmarks/tracklet_summary/summary.tsv"
     log:
         "results/logs/tracklets/summary.log",
     shell:

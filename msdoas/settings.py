@@ -1,0 +1,121 @@
+"""The one place that turns the config into each stage's settings.
+
+Every rule passes its job ``--settings`` as :func:`settings_json` of its stage, and each
+stage's typed settings class (in the stage's own module) reads that JSON strictly: a key it
+does not know is an error, never dropped. So each job's params are exactly what it depends
+on: a changed ``tracker.overlay_frames`` reruns only the overlay, a new sequence in
+``tracker.real_sequences`` only its own track jobs and the tables.
+
+============== ============================================ ============================
+stage          settings (keys)                              typed settings
+============== ============================================ ============================
+preview        frames                                       (an int)
+crops          classes, min_visibility                      crops.CropSettings
+split          val_fraction, test_fraction, seed            splits.SplitSettings
+train-embedding the embedding keys but compile,              embedding.TrainSettings
+               inference_batch
+embed          width, fc, batch_norm, bf16, compile,         embedding.InferenceSettings
+               inference_batch (also embed-detections)
+tracklets      the tracklets section                        tracklets.TrackletSettings
+train-head     the head keys with the set's per_set          head.HeadSettings
+               overrides
+track          the tracker's association keys, the          tracking.TrackerSettings
+               detector's score thresholds, memory = T
+overlay        frames                                       (an int)
+============== ============================================ ============================
+
+Torch-free: the Snakefile imports it to build the DAG.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Callable
+
+from msdoas.mot import split_detector
+
+#: embedding keys used only to compute features (a change reruns features, not training)
+EMBEDDING_INFERENCE_KEYS = ("compile", "inference_batch")
+EMBEDDING_ARCH_KEYS = ("width", "fc", "batch_norm")
+#: tracker keys a track job does not read (which sequences, which variants, which head
+#: file are the rule's inputs; the thresholds are resolved per detector)
+_TRACKER_WORKFLOW_KEYS = ("head", "variants", "splits", "real_sequences", "detector_scores",
+                          "overlay_frames")
+DEFAULT_DETECTOR = "default"  # the detector_scores entry of sequences without a suffix
+
+
+def _preview(config: dict[str, Any]) -> int:
+    return config["preview"]["frames"]
+
+
+def _crops(config: dict[str, Any]) -> dict[str, Any]:
+    return dict(config["crops"])
+
+
+def _split(config: dict[str, Any]) -> dict[str, Any]:
+    return {**config["split"], "seed": config["seed"]}
+
+
+def _train_embedding(config: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in config["embedding"].items() if k not in EMBEDDING_INFERENCE_KEYS}
+
+
+def _embed(config: dict[str, Any]) -> dict[str, Any]:
+    keys = EMBEDDING_ARCH_KEYS + ("bf16",) + EMBEDDING_INFERENCE_KEYS
+    return {k: config["embedding"][k] for k in keys}
+
+
+def _tracklets(config: dict[str, Any]) -> dict[str, Any]:
+    return dict(config["tracklets"])
+
+
+def _train_head(config: dict[str, Any], train_set: str, contrast: str | None = None
+                ) -> dict[str, Any]:
+    """The shared ``head`` keys with ``per_set`` overrides of ``train_set`` (TR1..TR5), so
+    a change to one head's overrides reruns only that head; ``contrast``: the literal
+    ``concat`` head of the ablation."""
+    section = {k: v for k, v in config["head"].items() if k != "per_set"}
+    section.update(config["head"].get("per_set", {}).get(train_set, {}))
+    if contrast is not None:
+        section["contrast"] = contrast
+    return section
+
+
+def score_thresholds(config: dict[str, Any], detector: str | None) -> dict[str, float]:
+    """The [low, high] detection-score thresholds of a detector (DPM scores are margins)."""
+    table = config["tracker"]["detector_scores"]
+    low, high = table.get(detector or DEFAULT_DETECTOR, table[DEFAULT_DETECTOR])
+    return {"low_score": float(low), "high_score": float(high)}
+
+
+def _track(config: dict[str, Any], sequence: str) -> dict[str, Any]:
+    """One track job: the association settings, the thresholds of ``sequence``'s detector
+    (its folder name's suffix) and T, the features a track keeps."""
+    section = {k: v for k, v in config["tracker"].items() if k not in _TRACKER_WORKFLOW_KEYS}
+    return {**section, **score_thresholds(config, split_detector(sequence)[1]),
+            "memory": config["tracklets"]["T"]}
+
+
+def _overlay(config: dict[str, Any]) -> int:
+    return config["tracker"]["overlay_frames"]
+
+
+STAGES: dict[str, Callable[..., Any]] = {
+    "preview": _preview, "crops": _crops, "split": _split,
+    "train-embedding": _train_embedding, "embed": _embed, "embed-detections": _embed,
+    "tracklets": _tracklets, "tracklet-summary": _tracklets, "train-head": _train_head,
+    "track": _track, "overlay": _overlay,
+}
+
+
+def stage_settings(config: dict[str, Any], stage: str, **context: str) -> Any:
+    """The settings of one job of ``stage`` (``context``: ``train_set`` for train-head,
+    ``sequence`` for track)."""
+    if stage not in STAGES:
+        raise KeyError(f"no settings for stage {stage!r}; stages: {', '.join(STAGES)}")
+    return STAGES[stage](config, **context)
+
+
+def settings_json(config: dict[str, Any], stage: str, **context: str) -> str:
+    """:func:`stage_settings` as the JSON a rule passes (sorted keys: a stable param)."""
+    return json.dumps(stage_settings(config, stage, **context), sort_keys=True)

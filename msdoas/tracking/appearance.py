@@ -1,0 +1,205 @@
+"""Appearance strategies of the tracker: what a track remembers of its detections and how
+alike a track and a detection look. The tracker has no variant switches; a variant is one of
+these objects (:data:`STRATEGIES`, built by :func:`make_appearance`).
+
+Each keeps a memory with one row per track, aligned with the tracker's
+:class:`~msdoas.tracking.state.TrackState`, and answers, per frame:
+
+* :meth:`begin_frame` the frame's detection features (projected once, where a head needs it);
+* :meth:`similarity` the (A, N) DoAS of every track against the high-score detections,
+  computed only for tracks with a ``feasible`` pair (the others cost infinity anyway);
+* :meth:`remember` the matched detections of some tracks; :meth:`born` new tracks;
+  :meth:`keep` the tracks that live on.
+
+``MotionOnly`` has no memory and no similarity (the cost is 1 - IoU); ``SingleShot`` keeps
+each track's latest feature (single-shot DoAS); ``MultiShot`` runs the MS-DoAS head over the
+last T projections of each track, and the single-shot DoAS for tracks with fewer than T
+observations (the paper's hint for young tracks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from msdoas.doas import single_shot_doas_matrix
+from msdoas.tracking.state import RowArrays
+
+MOTION, SINGLE_SHOT, MULTI_SHOT = "motion", "ssdoas", "msdoas"
+VARIANTS = (MULTI_SHOT, SINGLE_SHOT, MOTION)  # the tracker variants, default first
+
+
+class MotionOnly:
+    """No appearance: the first stage's cost is 1 - IoU."""
+
+    uses_features = False
+
+    def begin_frame(self, features: np.ndarray | None) -> None:
+        pass
+
+    def similarity(self, feasible: np.ndarray, high: np.ndarray) -> np.ndarray | None:
+        return None
+
+    def remember(self, rows: np.ndarray, dets: np.ndarray) -> None:
+        pass
+
+    def born(self, dets: np.ndarray) -> None:
+        pass
+
+    def keep(self, keep: np.ndarray) -> None:
+        pass
+
+
+def _feature_rows(features: np.ndarray | None) -> np.ndarray:
+    if features is None:
+        raise ValueError("this tracker variant uses appearance: give each frame's detection "
+                         "features (one row per box)")
+    return np.ascontiguousarray(features, np.float32)
+
+
+class SingleShot(MotionOnly):
+    """Single-shot DoAS of each track's latest feature against each detection feature."""
+
+    uses_features = True
+
+    def __init__(self) -> None:
+        self.latest = np.zeros((0, 0), np.float32)  # (A, D): the first births set D
+        self.features = np.zeros((0, 0), np.float32)
+
+    def begin_frame(self, features: np.ndarray | None) -> None:
+        self.features = _feature_rows(features)
+
+    def similarity(self, feasible: np.ndarray, high: np.ndarray) -> np.ndarray:
+        similarity = np.zeros(feasible.shape)
+        needed = np.flatnonzero(feasible.any(axis=1)) if feasible.size else np.zeros(0, int)
+        if len(needed):
+            similarity[needed] = single_shot_doas_matrix(self.latest[needed],
+                                                         self.features[high])
+        return similarity
+
+    def remember(self, rows: np.ndarray, dets: np.ndarray) -> None:
+        self.latest[rows] = self.features[dets]
+
+    def born(self, dets: np.ndarray) -> None:
+        new = self.features[dets]
+        self.latest = np.concatenate([self.latest, new]) if len(self.latest) else new
+
+    def keep(self, keep: np.ndarray) -> None:
+        self.latest = self.latest[keep]
+
+
+@dataclass
+class AgentMemory(RowArrays):
+    """What the multi-shot strategy keeps per track.
+
+    ``history`` holds the head's projections of the last T features, most recent first,
+    shifted on each hit: the LSTM input of a frame is one gather, and no feature is
+    projected twice (for a bf16 LSTM, as bf16 bit patterns, see
+    :meth:`HeadInference.history_entries`). ``latest`` is read for young tracks only, so it
+    is not updated once a track is mature. ``agent`` keeps the LSTM's F(a) of the current
+    history while ``agent_fresh``: an unmatched track keeps its history, so it is not
+    encoded again.
+    """
+
+    latest: np.ndarray  # (A, D) float32 latest features (young tracks)
+    history: np.ndarray  # (A, T, H) projections of the last T features (float32, or bf16 bits)
+    observed: np.ndarray  # (A,) features seen
+    agent: np.ndarray  # (A, hidden) float32 F(a) of the history, valid where agent_fresh
+    agent_fresh: np.ndarray  # (A,) bool
+
+
+class MultiShot(MotionOnly):
+    """MS-DoAS of each mature track's last T features (the head's LSTM and contrast layer)
+    against each detection; the single-shot DoAS for young tracks."""
+
+    uses_features = True
+
+    def __init__(self, head, memory: int, bf16: bool = False) -> None:
+        self.features = np.zeros((0, 0), np.float32)
+        from msdoas.tracking.head_inference import HeadInference  # torch only for this one
+        self.scorer = HeadInference(head, bf16=bf16)
+        self.memory_length = memory
+        self.memory: AgentMemory | None = None
+        self.encoded = self.entries = None
+
+    def begin_frame(self, features: np.ndarray | None) -> None:
+        """Project the frame's detections once, and round them once for the histories."""
+        self.features = _feature_rows(features)
+        self.encoded = self.entries = None
+        if len(self.features):
+            self.encoded = self.scorer.project(self.features)
+            self.entries = self.scorer.history_entries(self.encoded)
+
+    def similarity(self, feasible: np.ndarray, high: np.ndarray) -> np.ndarray:
+        similarity = np.zeros(feasible.shape)
+        if not feasible.size:
+            return similarity
+        memory = self.memory
+        needed = feasible.any(axis=1)
+        mature = needed & (memory.observed >= self.memory_length)
+        young = np.flatnonzero(needed & ~mature)
+        if len(young):
+            similarity[young] = single_shot_doas_matrix(memory.latest[young],
+                                                        self.features[high])
+        if mature.any():
+            agent = np.flatnonzero(mature)
+            self._encode_stale(agent)
+            pair_rows, pair_cols = np.nonzero(feasible[agent])
+            similarity[agent[pair_rows], pair_cols] = self.scorer.pair_doas(
+                self.encoded[high[pair_cols]], memory.agent[agent[pair_rows]])
+        return similarity
+
+    def _encode_stale(self, rows: np.ndarray) -> None:
+        """F(a) of the tracks ``rows`` whose history changed since it was last encoded."""
+        memory = self.memory
+        stale = rows[~memory.agent_fresh[rows]]
+        if len(stale):
+            memory.agent[stale] = self.scorer.encode(memory.history[stale])
+            memory.agent_fresh[stale] = True
+
+    def remember(self, rows: np.ndarray, dets: np.ndarray) -> None:
+        memory = self.memory
+        memory.observed[rows] += 1
+        # Only young tracks read their latest feature: copy it for those (rarely any), not
+        # 1000 floats per match and frame.
+        young = memory.observed[rows] < self.memory_length
+        memory.latest[rows[young]] = self.features[dets[young]]
+        memory.history[rows, 1:] = memory.history[rows, :-1]
+        memory.history[rows, 0] = self.entries[dets]
+        memory.agent_fresh[rows] = False
+
+    def born(self, dets: np.ndarray) -> None:
+        n = len(dets)
+        history = np.zeros((n, self.memory_length, self.entries.shape[1]), self.entries.dtype)
+        history[:, 0] = self.entries[dets]
+        new = AgentMemory(self.features[dets], history, np.ones(n, np.int64),
+                          np.zeros((n, self.scorer.hidden_size), np.float32),
+                          np.zeros(n, bool))
+        self.memory = new if self.memory is None else self.memory.extend(new)
+
+    def keep(self, keep: np.ndarray) -> None:
+        if self.memory is not None:
+            self.memory = self.memory.select(keep)
+
+
+STRATEGIES = {MOTION: MotionOnly, SINGLE_SHOT: SingleShot, MULTI_SHOT: MultiShot}
+
+
+def make_appearance(variant: str, head=None, memory: int = 15, bf16: str | bool = "auto"):
+    """The appearance strategy of a tracker variant (``msdoas`` needs a trained head).
+
+    ``bf16`` (auto, true, false): the head's LSTM over every track is most of a frame's
+    work; in bf16 it runs 2.5x faster (AMX). The projection and the contrast stay fp32.
+    """
+    if variant not in STRATEGIES:
+        raise ValueError(f"tracker variant must be one of {VARIANTS}, not {variant!r}")
+    if variant != MULTI_SHOT:
+        return STRATEGIES[variant]()
+    if head is None:
+        raise ValueError("the msdoas variant needs a trained MS-DoAS head")
+    import torch
+
+    from msdoas.modelio import fast_float_mode, use_bf16
+    fast_float_mode()
+    return MultiShot(head, memory, use_bf16(bf16, torch.device("cpu")))

@@ -1,0 +1,110 @@
+"""The MS-DoAS head at tracking time: its weights split and laid out once, each frame's
+maths on NumPy arrays in a handful of calls (the training module is :mod:`msdoas.head`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from msdoas.head import MSDoASHead
+
+
+class HeadInference:
+    """The head at tracking time: its weights split and laid out once, each frame's maths on
+    NumPy arrays in a handful of calls.
+
+    A tracker asks the head, per frame, for a projection of ~25 detections, one LSTM pass
+    over ~25 track histories and the DoAS of ~30 (track, detection) pairs; through the
+    ``nn.Module`` calls that is mostly dispatch. Here the first FC layer of the contrast is
+    split by its input blocks (p and F(a) once per detection and per agent, only the pair
+    terms per pair), the LSTM is one ``torch.lstm`` call on a batch padded to a multiple of
+    8 (oneDNN builds a kernel per shape) and the two-way softmax is the logistic of the
+    logit difference. With ``bf16`` the LSTM runs in bfloat16 (AMX; 2.5x faster) and
+    :meth:`history_entries` rounds its inputs once, to bf16 bit patterns kept as int16
+    (NumPy has no bfloat16); everything else stays fp32.
+    """
+
+    def __init__(self, head: MSDoASHead, bf16: bool = False) -> None:
+        self.arch = head.arch
+        self.bf16 = bf16
+        lstm_dtype = torch.bfloat16 if bf16 else torch.float32
+        with torch.no_grad():
+            self.lstm_weights = [w.detach().to(lstm_dtype).contiguous()
+                                 for w in head.lstm._flat_weights]
+            self.hidden_size = head.lstm.hidden_size
+            if self.arch.contrast == "interaction":
+                self.project_weight = head.project.weight.detach().T.contiguous()
+                self.project_bias = head.project.bias.detach().clone()
+                first, last = head.fc[0], head.fc[2]
+                h = self.arch.hidden
+                wp, wa, wd, wm = (w.T.contiguous().numpy()
+                                  for w in first.weight.detach().split(h, dim=1))
+                self.wp, self.wa, self.first_bias = wp, wa, first.bias.detach().numpy().copy()
+                self.w_pair = np.concatenate([wd, wm])  # (2H, C): [|p - a|, p * a] -> hidden
+                self.w_out = (last.weight[1] - last.weight[0]).detach().numpy().copy()
+                self.b_out = float(last.bias[1] - last.bias[0])
+            else:  # concat: Z1 - Z0 = w_p . F(d) + w_a . F(a) + b, additively separable
+                w = (head.fc.weight[1] - head.fc.weight[0]).detach().numpy()
+                d = self.arch.feature_dim
+                self.wp, self.wa = w[:d].copy(), w[d:].copy()
+                self.b_out = float(head.fc.bias[1] - head.fc.bias[0])
+        self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def project(self, features: np.ndarray) -> np.ndarray:
+        """(N, D) detection features -> (N, H) projections p = W F(d), fp32 (concat: F(d))."""
+        if self.arch.contrast != "interaction":
+            return features
+        with torch.inference_mode():
+            return torch.addmm(self.project_bias, torch.from_numpy(features),
+                               self.project_weight).numpy()
+
+    def history_entries(self, projected: np.ndarray) -> np.ndarray:
+        """What a track history stores for each projection: the LSTM's input, rounded once
+        (bf16 bit patterns as int16, or fp32)."""
+        if not self.bf16:
+            return projected
+        with torch.inference_mode():
+            return torch.from_numpy(projected).to(torch.bfloat16).view(torch.int16).numpy()
+
+    def encode(self, histories: np.ndarray) -> np.ndarray:
+        """(A, T, H) history entries, most recent first -> (A, hidden) fp32 agents F(a)."""
+        count = len(histories)
+        padded = -(-count // 8) * 8
+        if padded != count:
+            histories = np.concatenate(
+                [histories, np.zeros((padded - count, *histories.shape[1:]), histories.dtype)])
+        with torch.inference_mode():
+            batch = torch.from_numpy(histories)
+            if batch.dtype == torch.int16:  # bf16 bit patterns (history_entries)
+                batch = batch.view(torch.bfloat16)
+            batch = batch.to(self.lstm_weights[0].dtype)
+            state = self._zero_state.get(padded)
+            if state is None:
+                zeros = torch.zeros(1, padded, self.hidden_size, dtype=batch.dtype)
+                state = self._zero_state[padded] = (zeros, zeros)
+            _, hidden, _ = torch.lstm(batch, state, self.lstm_weights, True, 1, 0.0, False,
+                                      False, True)
+            return hidden[0, :count].float().numpy()
+
+    def pair_doas(self, p: np.ndarray, agents: np.ndarray) -> np.ndarray:
+        """MS-DoAS of paired (P, H) projections and (P, hidden) agents."""
+        if self.arch.contrast != "interaction":
+            return _logistic(p @ self.wp + agents @ self.wa + self.b_out)
+        pair = np.concatenate([np.abs(p - agents), p * agents], axis=1)
+        hidden = pair @ self.w_pair
+        hidden += p @ self.wp
+        hidden += agents @ self.wa
+        hidden += self.first_bias
+        np.maximum(hidden, 0.0, out=hidden)
+        return _logistic(hidden @ self.w_out + self.b_out)
+
+    def doas_matrix(self, p: np.ndarray, agents: np.ndarray) -> np.ndarray:
+        """(A, N) MS-DoAS of every agent against every projected detection."""
+        rows, cols = np.divmod(np.arange(len(agents) * len(p)), len(p))
+        return self.pair_doas(p[cols], agents[rows]).reshape(len(agents), len(p))
+
+
+def _logistic(z: np.ndarray) -> np.ndarray:
+    """The two-way softmax's match probability from its logit difference, in fp64 (no
+    overflow for any fp32 logit)."""
+    return 1.0 / (1.0 + np.exp(-np.asarray(z, np.float64)))

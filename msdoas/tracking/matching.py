@@ -1,0 +1,57 @@
+"""Association: the first stage's cost, the pairs no appearance value can change, and the
+minimum-cost assignment (scipy's ``linear_sum_assignment``, as ByteTrack's ``matching.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+
+def association_cost(similarity: np.ndarray | float, overlap: np.ndarray,
+                     appearance_weight: float) -> np.ndarray:
+    """The first stage's cost ``w (1 - DoAS) + (1 - w) (1 - IoU)``."""
+    return (appearance_weight * (1 - similarity)
+            + (1 - appearance_weight) * (1 - overlap))
+
+
+def settled_pairs(feasible: np.ndarray, overlap: np.ndarray, appearance_weight: float,
+                  max_cost: float) -> np.ndarray:
+    """(A, N) bool: the feasible pairs whose match no appearance value can change.
+
+    Such a pair is the only feasible one of its track and of its detection, so the
+    assignment takes it if and only if its cost is within ``max_cost``; and that holds for
+    every DoAS in [0, 1] (the motion term alone is low enough: IoU >= 0.75 at the default
+    settings) or for none (it is too high even at DoAS 1). The cost
+    :func:`association_cost` rounds monotonically in the DoAS, so its values at DoAS 0 and
+    1 bound the rounded costs too.
+    """
+    lone = (feasible & (feasible.sum(axis=1, keepdims=True) == 1)
+            & (feasible.sum(axis=0, keepdims=True) == 1))
+    always = association_cost(0.0, overlap, appearance_weight) <= max_cost
+    never = association_cost(1.0, overlap, appearance_weight) > max_cost
+    return lone & (always | never)
+
+
+def assign(cost: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                       np.ndarray]:
+    """Minimum-cost one-to-one matches with ``cost <= max_cost`` (inf = forbidden), as index
+    arrays: matched rows, their columns, rows left and columns left."""
+    n_rows, n_cols = cost.shape
+    rows = cols = np.zeros(0, np.intp)
+    if n_rows and n_cols:
+        bounded = np.where(np.isfinite(cost), cost, 1e6)
+        rows, cols = linear_sum_assignment(bounded)
+        kept = bounded[rows, cols] <= max_cost
+        rows, cols = rows[kept], cols[kept]
+    left_rows, left_cols = np.ones(n_rows, bool), np.ones(n_cols, bool)
+    left_rows[rows] = False
+    left_cols[cols] = False
+    return rows, cols, np.flatnonzero(left_rows), np.flatnonzero(left_cols)
+
+
+def match_by_iou(overlap: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray, np.ndarray]:
+    """ByteTrack's second stage: pairs with IoU >= ``threshold``, minimum total 1 - IoU;
+    as :func:`assign`."""
+    return assign(np.where(overlap >= threshold, 1 - overlap, np.inf), 1 - threshold)

@@ -1,0 +1,121 @@
+"""The tracking stage: one sequence's det.txt through the tracker to MOT results.
+
+:func:`track_sequence` is what ``python -m msdoas track`` and the ``track`` rule run: read
+the sequence, keep the detections above the low score threshold, take their features (from
+the ``embed_detections`` file, or embedded here from a model file when run by hand), run
+the tracker frame by frame (:func:`track_detections`) and write the results atomically.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from msdoas import mot
+from msdoas.errors import MsdoasError
+from msdoas.tracking.appearance import MOTION, MULTI_SHOT
+from msdoas.tracking.tracker import Tracker, TrackerSettings
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EmbedHere:
+    """Embed the kept detections in the tracking job (by hand, without embed_detections)."""
+
+    model: Path
+    bf16: str | bool = "auto"
+    compile: str | bool = "auto"
+    device: str = "auto"
+
+
+def track_detections(tracker: Tracker, det: pd.DataFrame, features: np.ndarray | None,
+                     n_frames: int, progress: bool = False, desc: str = "track"
+                     ) -> pd.DataFrame:
+    """Run ``tracker`` frame by frame; returns MOT results (frame, id, x, y, w, h, score).
+
+    The detections are sorted by frame once (stable: a frame keeps its order), so that each
+    frame's boxes and features are slices, not copies.
+    """
+    from tqdm import tqdm
+
+    frame_of = det["frame"].to_numpy()
+    order = np.argsort(frame_of, kind="stable")
+    bounds = np.searchsorted(frame_of[order], np.arange(1, n_frames + 2))
+    boxes = det[["x", "y", "w", "h"]].to_numpy(np.float64)[order]
+    scores = det["score"].to_numpy(np.float64)[order]
+    if features is not None:
+        features = features[order]
+    out = [(np.zeros(0, np.int32), np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros(0))]
+    for frame in tqdm(range(1, n_frames + 1), desc=desc, unit="frame", disable=not progress,
+                      mininterval=2.0):
+        take = slice(bounds[frame - 1], bounds[frame])
+        ids, shown, shown_scores = tracker.step(boxes[take], scores[take],
+                                                None if features is None else features[take])
+        out.append((np.full(len(ids), frame, np.int32), ids, shown, shown_scores))
+    frames, ids, shown, shown_scores = (np.concatenate(parts) for parts in zip(*out))
+    return pd.DataFrame({"frame": frames, "id": ids.astype(np.int32), "x": shown[:, 0],
+                         "y": shown[:, 1], "w": shown[:, 2], "h": shown[:, 3],
+                         "score": shown_scores})
+
+
+def _kept_features(seq: mot.Sequence, det: pd.DataFrame, keep: np.ndarray,
+                   features_file: Path | None, embed_here: EmbedHere | None,
+                   progress: bool) -> np.ndarray:
+    """Features of the detections ``keep`` of ``det``: read, or embedded here."""
+    if features_file is not None:  # what the rule passes: embedded once per sequence
+        from msdoas.features import read_detection_features
+        return read_detection_features(features_file, det)[keep]
+    if embed_here is None:
+        raise MsdoasError("an appearance tracker needs --detections (features from "
+                          "embed-detections) or --embedding (a model file)")
+    from msdoas.crops import crops_by_frame
+    from msdoas.embedding import embed, load_model, resolve_device, use_bf16, use_compile
+    device = resolve_device(embed_here.device)
+    kept = det[keep]  # only the detections the tracker will see, cut from det read once
+    pixels = crops_by_frame(seq, kept["frame"].to_numpy(),
+                            kept[["x", "y", "w", "h"]].to_numpy(float), progress=progress,
+                            desc=f"det crops {seq.name}")
+    model = load_model(embed_here.model, device)
+    return embed(model, pixels, device, bf16=use_bf16(embed_here.bf16, device),
+                 compiled=use_compile(embed_here.compile, device, len(pixels), model.arch))
+
+
+def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: TrackerSettings,
+                   features_file: Path | None = None, head: Path | None = None,
+                   embed_here: EmbedHere | None = None, threads: int = 1,
+                   progress: bool = True) -> pd.DataFrame:
+    """Track one sequence folder with one variant and write ``out`` (MOTChallenge results)."""
+    started = time.perf_counter()
+    seq = mot.load_sequence(sequence_dir)
+    det = seq.read_det()
+    keep = det["score"].to_numpy() >= settings.low_score
+    features = None
+    if variant != MOTION:
+        features = _kept_features(seq, det, keep, features_file, embed_here, progress)
+    det = det[keep].reset_index(drop=True)
+    model = None
+    if variant == MULTI_SHOT:
+        if head is None:
+            raise MsdoasError("the msdoas tracker needs --head (an MS-DoAS head file)")
+        import torch
+
+        from msdoas.head import load_head
+        torch.set_num_threads(max(1, threads))
+        model = load_head(head)
+    embedded = time.perf_counter()
+    tracker = Tracker(settings, variant, model)
+    results = track_detections(tracker, det, features, seq.info.seq_length, progress=progress,
+                               desc=f"{variant} {seq.name}")
+    done = time.perf_counter()
+    mot.write_results(out, results)
+    log.info("%s %s: %d frames, %d detections, %d result boxes, %d tracks; association "
+             "%.0f frames/s (%.1f s before it)", variant, seq.name, seq.info.seq_length,
+             len(det), len(results), results["id"].nunique(),
+             seq.info.seq_length / max(done - embedded, 1e-9), embedded - started)
+    return results

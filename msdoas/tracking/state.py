@@ -1,0 +1,57 @@
+"""Track state as a struct of arrays: one row per live track, in birth order.
+
+A frame is then a few array operations over all tracks, never a loop over track objects.
+:class:`RowArrays` gives any such table (the tracks' motion and life, an appearance
+strategy's memory) the same ``select`` and ``extend``, so they stay row-aligned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+class RowArrays:
+    """A dataclass of arrays that share their first axis (one row per track)."""
+
+    def __len__(self) -> int:
+        return len(getattr(self, fields(self)[0].name))
+
+    def select(self, keep: np.ndarray):
+        """The rows ``keep`` (a mask or indices), as a new table."""
+        return type(self)(*(getattr(self, f.name)[keep] for f in fields(self)))
+
+    def extend(self, new):
+        """These rows, then ``new``'s (with none yet, the new rows set the widths)."""
+        if not len(self):
+            return new
+        return type(self)(*(np.concatenate([getattr(self, f.name), getattr(new, f.name)])
+                            for f in fields(self)))
+
+
+@dataclass
+class TrackState(RowArrays):
+    """Every track's motion and life cycle (appearance lives in the appearance strategy)."""
+
+    ids: np.ndarray  # (A,) track ids
+    mean: np.ndarray  # (A, 8) Kalman means
+    cov: np.ndarray  # (A, 8, 8) Kalman covariances
+    streak: np.ndarray  # (A,) consecutive matches up to the last frame
+    since_update: np.ndarray  # (A,) frames since the last match
+    confirmed: np.ndarray  # (A,) bool: reported
+    score: np.ndarray  # (A,) score of the last matched detection
+
+    @classmethod
+    def empty(cls) -> "TrackState":
+        count = np.zeros(0, np.int64)
+        return cls(count, np.zeros((0, 8)), np.zeros((0, 8, 8)), count, count,
+                   np.zeros(0, bool), np.zeros(0))
+
+    @classmethod
+    def born(cls, ids: np.ndarray, mean: np.ndarray, cov: np.ndarray, scores: np.ndarray,
+             confirmed: bool) -> "TrackState":
+        """New tracks after their first match (confirmed at once if ``min_hits <= 1``)."""
+        n = len(ids)
+        return cls(ids, mean, cov, np.ones(n, np.int64), np.zeros(n, np.int64),
+                   np.full(n, confirmed), scores)

@@ -1,0 +1,179 @@
+"""The online tracker: ByteTrack's two-stage association with an appearance strategy.
+
+:meth:`Tracker.update` takes one frame's detections (with their appearance features) and
+returns the confirmed tracks. The parts live apart: the Kalman filter
+(:mod:`~msdoas.tracking.kalman`), the cost and the assignment
+(:mod:`~msdoas.tracking.matching`), the track state (:mod:`~msdoas.tracking.state`) and what
+a track looks like (:mod:`~msdoas.tracking.appearance`: motion only, single-shot or
+multi-shot DoAS, one object per variant).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from msdoas.boxes import iou, xyah_to_xywh, xywh_to_xyah
+from msdoas.config import StageSettings
+from msdoas.tracking.appearance import make_appearance
+from msdoas.tracking.kalman import CHI2_95_4DOF, KalmanFilter
+from msdoas.tracking.matching import (assign, association_cost, match_by_iou,
+                                      settled_pairs)
+from msdoas.tracking.state import TrackState
+
+
+@dataclass(frozen=True)
+class TrackerSettings(StageSettings):
+    """One tracking job's settings: the ``tracker`` section with the thresholds of the
+    sequence's detector resolved, and T (``tracklets.T``, the features a track keeps)."""
+
+    high_score: float = 0.5
+    low_score: float = 0.1
+    appearance_weight: float = 0.6
+    max_cost: float = 0.7
+    min_iou: float = 0.1
+    iou_threshold: float = 0.5
+    min_hits: int = 3
+    max_age: int = 30
+    gating: bool = True
+    bf16: str | bool = "auto"
+    memory: int = 15
+
+
+
+def _check_frame(boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None) -> None:
+    """Refuse a frame the tracker cannot take (mot.read_det names the file and line)."""
+    if features is not None and features.shape[0] != len(boxes):
+        raise ValueError(f"{len(boxes)} boxes but {features.shape[0]} features")
+    if (len(scores) == len(boxes) and np.isfinite(scores).all() and np.isfinite(boxes).all()
+            and (boxes[:, 2:] > 0).all()):
+        return
+    bad = ~(np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
+            & np.isfinite(scores))
+    raise ValueError(f"detection {int(np.argmax(bad))} of this frame has a box "
+                     f"{boxes[np.argmax(bad)].tolist()} / score that is not finite or "
+                     "not positive in size (or boxes and scores differ in length); "
+                     "mot.read_det rejects such lines with their file and line")
+
+
+class Tracker:
+    """``update(boxes, scores, features) -> [(track_id, box, score)]`` per frame;
+    ``appearance``: a strategy of :mod:`~msdoas.tracking.appearance` or a variant name."""
+
+    def __init__(self, settings: TrackerSettings, appearance="msdoas", head=None) -> None:
+        if isinstance(appearance, str):
+            appearance = make_appearance(appearance, head, settings.memory, settings.bf16)
+        self.settings = settings
+        self.appearance = appearance
+        self.kalman = KalmanFilter()
+        self.state = TrackState.empty()
+        self.next_id = 1
+
+    def update(self, boxes: np.ndarray, scores: np.ndarray,
+               features: np.ndarray | None = None) -> list[tuple[int, np.ndarray, float]]:
+        """One frame's detections in, its reported tracks out as (id, x y w h box, score)."""
+        ids, shown, shown_scores = self.step(boxes, scores, features)
+        return list(zip(ids.tolist(), shown, shown_scores.tolist()))
+
+    def step(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`update` as arrays: (R,) ids, (R, 4) boxes and (R,) scores."""
+        s = self.settings
+        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+        scores = np.asarray(scores, np.float64).reshape(-1)
+        _check_frame(boxes, scores, features if self.appearance.uses_features else None)
+        # 1. Predict every track; project the detections' features once.
+        projected_cov = self._predict()
+        self.appearance.begin_frame(features)
+        high = np.flatnonzero(scores >= s.high_score)
+        low = np.flatnonzero((scores >= s.low_score) & (scores < s.high_score))
+        measured = xywh_to_xyah(boxes)
+        overlaps = iou(xyah_to_xywh(self.state.mean), boxes)  # both stages' IoU in one go
+        # 2. First stage: high-score detections by appearance and motion, inside the gate.
+        feasible = self._feasible(overlaps[:, high], measured[high], projected_cov)
+        cost = self._first_stage_cost(feasible, overlaps[:, high], high)
+        rows, cols, left_tracks, left_high = assign(np.where(feasible, cost, np.inf),
+                                                    s.max_cost)
+        # 3. Second stage: leftover tracks against low-score detections, by IoU only.
+        low_rows, low_dets, still_left = self._second_stage(overlaps, left_tracks, low)
+        rows, dets = np.concatenate([rows, low_rows]), np.concatenate([high[cols], low_dets])
+        # 4. Correct the matched tracks; births from unmatched high-score detections.
+        if len(rows):
+            self._hit(rows, dets, measured, projected_cov, scores)
+        if len(left_high):
+            self._births(high[left_high], measured, scores)
+        # 5. Age the unmatched tracks; end those lost too long (or tentative and missed).
+        self._age_and_prune(still_left)
+        state = self.state
+        shown = state.confirmed & (state.since_update == 0)
+        return state.ids[shown], xyah_to_xywh(state.mean[shown]), state.score[shown]
+
+    def _predict(self) -> np.ndarray | None:
+        """Kalman-predict every track; returns their projected covariances (or None)."""
+        if not len(self.state):
+            return None
+        s = self.state
+        s.mean, s.cov = self.kalman.predict(s.mean, s.cov)
+        return self.kalman.projected_cov(s.mean, s.cov)
+
+    def _feasible(self, overlap: np.ndarray, measured: np.ndarray,
+                  projected_cov: np.ndarray | None) -> np.ndarray:
+        """(A, N) pairs with IoU >= min_iou, inside the Kalman chi-square gate if gating."""
+        feasible = overlap >= self.settings.min_iou
+        if self.settings.gating and len(measured) and len(self.state):
+            feasible &= self.kalman.gating_matrix(self.state.mean, self.state.cov, measured,
+                                                  projected_cov) <= CHI2_95_4DOF
+        return feasible
+
+    def _first_stage_cost(self, feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray
+                          ) -> np.ndarray:
+        """``w (1 - DoAS) + (1 - w) (1 - IoU)``, or ``1 - IoU`` without appearance. Pairs
+        no DoAS could change are not scored (DoAS 0): the same matches, few LSTM passes."""
+        s = self.settings
+        if not self.appearance.uses_features:
+            return 1 - overlap
+        scored = feasible & ~settled_pairs(feasible, overlap, s.appearance_weight, s.max_cost)
+        similarity = self.appearance.similarity(scored, high)
+        return association_cost(similarity, overlap, s.appearance_weight)
+
+    def _second_stage(self, overlaps: np.ndarray, left_tracks: np.ndarray, low: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Matched track rows, their low-score detections, and the tracks still left."""
+        if not (len(left_tracks) and len(low)):
+            return np.zeros(0, np.intp), np.zeros(0, np.intp), left_tracks
+        rows, cols, left, _ = match_by_iou(overlaps[left_tracks][:, low],
+                                           self.settings.iou_threshold)
+        return left_tracks[rows], low[cols], left_tracks[left]
+
+    def _hit(self, rows: np.ndarray, dets: np.ndarray, measured: np.ndarray,
+             projected_cov: np.ndarray, scores: np.ndarray) -> None:
+        """Kalman-correct tracks ``rows`` with detections ``dets``; remember their looks."""
+        state = self.state
+        state.mean[rows], state.cov[rows] = self.kalman.update(
+            state.mean[rows], state.cov[rows], measured[dets], projected_cov[rows])
+        self.appearance.remember(rows, dets)
+        state.streak[rows] += 1
+        state.since_update[rows] = 0
+        state.score[rows] = scores[dets]
+        state.confirmed[rows] |= state.streak[rows] >= self.settings.min_hits
+
+    def _births(self, dets: np.ndarray, measured: np.ndarray, scores: np.ndarray) -> None:
+        """New tentative tracks at detections ``dets``."""
+        mean, cov = self.kalman.initiate(measured[dets])
+        ids = np.arange(self.next_id, self.next_id + len(dets))
+        self.next_id += len(dets)
+        self.state = self.state.extend(TrackState.born(ids, mean, cov, scores[dets],
+                                                       self.settings.min_hits <= 1))
+        self.appearance.born(dets)
+
+    def _age_and_prune(self, missed: np.ndarray) -> None:
+        """Age the ``missed`` rows (births append after them); end lost and tentative ones."""
+        state = self.state
+        state.since_update[missed] += 1
+        state.streak[missed] = 0
+        keep = (state.since_update <= self.settings.max_age) & (
+            state.confirmed | (state.since_update == 0))
+        if not keep.all():
+            self.state = state.select(keep)
+            self.appearance.keep(keep)

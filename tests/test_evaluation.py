@@ -1,0 +1,86 @@
+"""The 5x5 evaluation (msdoas.evaluation): ROC files of the heads and the single-shot
+baseline, their names, the paper's tables and the ROC figures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from msdoas import evaluation
+from msdoas.evaluation import SINGLE_SHOT, SINGLE_SHOT_LABEL, read_rocs, roc_key
+from msdoas.roc import max_accuracy, roc_table
+
+
+def test_roc_files_are_named_model_underscore_test_set(tmp_path):
+    assert roc_key("results/roc/TR4_TS5.csv") == ("TR4", "TS5")
+    assert roc_key(tmp_path / "concat-TR5_TS1.csv") == ("concat-TR5", "TS1")
+    assert roc_key(f"{SINGLE_SHOT}_TS2.csv") == (SINGLE_SHOT, "TS2")
+    assert SINGLE_SHOT == "ssdoas" and SINGLE_SHOT_LABEL == "SS-DoAS"
+    rng = np.random.default_rng(1)
+    paths = []
+    for name in ("TR2_TS1", "ssdoas_TS1", "TR2_TS2"):
+        labels = rng.random(50) < 0.5
+        paths.append(tmp_path / f"{name}.csv")
+        roc_table(np.clip(labels * 0.3 + rng.random(50) * 0.7, 0, 1), labels).to_csv(
+            paths[-1], index=False)
+    rocs = read_rocs(paths)
+    assert list(rocs) == [("TR2", "TS1"), ("ssdoas", "TS1"), ("TR2", "TS2")]
+    pd.testing.assert_frame_equal(rocs[("TR2", "TS2")], pd.read_csv(paths[2]))
+
+
+def test_write_tables_gives_the_best_f1_and_accuracy_of_each_model_and_test_set(tmp_path):
+    rng = np.random.default_rng(2)
+    paths, best = [], {}
+    for model in ("TR1", "TR2", SINGLE_SHOT, "concat-TR5"):
+        for test in ("TS1", "TS2"):
+            labels = rng.random(120) < 0.5
+            scores = np.round(np.clip(labels * 0.4 + rng.random(120) * 0.6, 0, 1), 3)
+            path = tmp_path / f"{model}_{test}.csv"
+            roc_table(scores, labels).to_csv(path, index=False)
+            paths.append(path)
+            best[(model, test)] = max_accuracy(scores, labels)
+    out = tmp_path / "tables"
+    evaluation.write_tables(paths, out)
+    accuracy = pd.read_csv(out / "accuracy.csv")
+    assert accuracy["model"].tolist() == ["TR1", "TR2", f"{SINGLE_SHOT_LABEL} (single-shot, "
+                                          "Euclidean)", "literal concat head (TR5)"]
+    assert list(accuracy.columns) == ["model", "TS1", "TS1_th", "TS2", "TS2_th"]
+    for row, model in zip(accuracy.itertuples(index=False), ("TR1", "TR2", SINGLE_SHOT,
+                                                               "concat-TR5")):
+        for test in ("TS1", "TS2"):
+            value, threshold = best[(model, test)]
+            assert getattr(row, test) == pytest.approx(round(100 * value, 2))
+            assert getattr(row, f"{test}_th") == pytest.approx(round(threshold, 3))
+    f1 = pd.read_csv(out / "f1.csv")
+    assert f1.shape == accuracy.shape and (f1[["TS1", "TS2"]] <= 100).all().all()
+    markdown = (out / "accuracy.md").read_text()
+    assert markdown.startswith("# Maximum accuracy [%] and its threshold\n")
+    assert "| TR1 | " in markdown and (out / "f1.md").is_file()
+
+
+def test_evaluate_single_shot_and_a_head_write_their_roc_files(tmp_path):
+    import torch
+
+    from msdoas.doas import single_shot_doas
+    from msdoas.features import load_tracklet_features
+    from msdoas.head import HeadArch, MSDoASHead, save_head, score
+    from test_features import write_feature_world
+    feature_paths, sets = write_feature_world(tmp_path, ("TS4",))
+    bank, (data,) = load_tracklet_features([sets["TS4"]], feature_paths)
+    out = tmp_path / "roc" / f"{SINGLE_SHOT}_TS4.csv"
+    evaluation.evaluate_single_shot(sets["TS4"], feature_paths, out)
+    x = bank.matrix.numpy()
+    want = roc_table(single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]]), data.label)
+    pd.testing.assert_frame_equal(pd.read_csv(out), want, check_dtype=False)
+    # Prototypes plus small noise: well above chance, not perfect (in formulation IV the
+    # latest observation x1 may be an intruder).
+    assert 0.6 < want["auc"].iloc[0] < 1.0
+    torch.manual_seed(0)
+    head = MSDoASHead(HeadArch(feature_dim=1000, hidden=8, contrast_hidden=4)).eval()
+    save_head(tmp_path / "TR1.pt", head)
+    out = tmp_path / "roc" / "TR1_TS4.csv"
+    evaluation.evaluate_head(tmp_path / "TR1.pt", sets["TS4"], feature_paths, out)
+    want = roc_table(score(head, bank, data), data.label)
+    pd.testing.assert_frame_equal(pd.read_csv(out), want, check_dtype=False,
+                                  check_exact=False, rtol=1e-5)

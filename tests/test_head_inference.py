@@ -1,0 +1,53 @@
+"""The MS-DoAS head at tracking time (msdoas.tracking.head_inference): split weights, NumPy
+maths and one torch.lstm call give the head module's own values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from msdoas.head import HeadArch, MSDoASHead
+from msdoas.tracking.head_inference import HeadInference
+
+D, T = 32, 6
+
+
+@pytest.mark.parametrize("contrast", ["interaction", "concat"])
+def test_inference_path_equals_the_heads_forward(contrast):
+    """The tracker's HeadInference (split weights, NumPy, one torch.lstm call, padded
+    batch) gives the module's own values; its bf16 LSTM stays within bf16 rounding."""
+    torch.manual_seed(3)
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=16, contrast=contrast)).eval()
+    dets, histories = torch.randn(4, D), torch.randn(3, T, D)
+    fast = HeadInference(head)
+    projected = fast.project(histories.numpy().reshape(-1, D)).reshape(3, T, -1)
+    agents = fast.encode(fast.history_entries(projected))  # 3 tracks, padded to 8
+    with torch.no_grad():
+        want_agents = head.encode_agents(histories).numpy()
+        want = head.doas_matrix(dets, head.encode_agents(histories)).numpy()
+    np.testing.assert_allclose(agents, want_agents, rtol=1e-5, atol=1e-6)
+    p = fast.project(dets.numpy())
+    np.testing.assert_allclose(fast.doas_matrix(p, agents), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(fast.pair_doas(p[[2, 0]], agents[[1, 2]]),
+                               want[[1, 2], [2, 0]], rtol=1e-5, atol=1e-6)
+    rounded = HeadInference(head, bf16=True)
+    entries = rounded.history_entries(projected)
+    assert entries.dtype == np.int16  # bf16 bit patterns
+    np.testing.assert_allclose(rounded.encode(entries), want_agents, atol=0.03)
+
+
+def test_encode_pads_the_batch_and_returns_only_the_tracks_asked():
+    torch.manual_seed(5)
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=8)).eval()
+    fast = HeadInference(head)
+    histories = torch.randn(11, T, D)
+    projected = fast.project(histories.numpy().reshape(-1, D)).reshape(11, T, -1)
+    agents = fast.encode(fast.history_entries(projected))  # 11 tracks, padded to 16
+    assert agents.shape == (11, 8) and agents.dtype == np.float32
+    with torch.no_grad():
+        want = head.encode_agents(histories).numpy()
+    np.testing.assert_allclose(agents, want, rtol=1e-5, atol=1e-6)
+    # A track's F(a) does not depend on the others in its batch (nor on the padding).
+    np.testing.assert_allclose(fast.encode(projected[3:4]), agents[3:4], rtol=1e-5, atol=1e-6)
+    assert fast.history_entries(projected) is projected  # fp32: stored as projected

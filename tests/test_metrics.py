@@ -1,0 +1,130 @@
+"""MOTChallenge metrics (msdoas.metrics): motmetrics' published values, global accumulation,
+the distractor preprocessing, HOTA, and the tables the stages write."""
+
+from __future__ import annotations
+
+import os
+
+import motmetrics
+import pandas as pd
+import pytest
+
+from msdoas import metrics, mot
+
+MOTMETRICS_DATA = os.path.join(os.path.dirname(motmetrics.__file__), "data")
+TUD_GT = os.path.join(MOTMETRICS_DATA, "TUD-Campus", "gt.txt")
+TUD_TEST = os.path.join(MOTMETRICS_DATA, "TUD-Campus", "test.txt")
+
+
+def test_ground_truth_scores_perfectly():
+    gt = mot.read_gt(TUD_GT)
+    summary = metrics.mot_summary({"TUD-Campus": (gt, gt.assign(score=1.0))})
+    row = summary.loc["OVERALL"]
+    assert row["MOTA"] == 1.0 and row["IDF1"] == 1.0 and row["FP"] == row["FN"] == 0
+    assert row["MT"] == 1.0 and row["ML"] == 0.0
+
+
+def test_motmetrics_tud_campus_published_values():
+    """motmetrics ships a TUD-Campus tracker output with its published scores."""
+    gt = mot.read_gt(TUD_GT)
+    results = mot.read_results(TUD_TEST)
+    row = metrics.mot_summary({"TUD-Campus": (gt, results)}).loc["TUD-Campus"]
+    assert row["MOTA"] == pytest.approx(0.526462, abs=1e-5)
+    assert row["IDF1"] == pytest.approx(0.557659, abs=1e-5)
+    assert row["P"] == pytest.approx(0.941441, abs=1e-5)
+    assert row["R"] == pytest.approx(0.582173, abs=1e-5)
+    assert (row["FP"], row["FN"], row["IDsw"], row["GT"]) == (13, 150, 7, 8)
+    assert row["MT"] == pytest.approx(1 / 8) and row["ML"] == pytest.approx(1 / 8)
+
+
+def test_global_values_accumulate_counts():
+    gt = mot.read_gt(TUD_GT)
+    results = mot.read_results(TUD_TEST)
+    half = results[results["frame"] <= 35]
+    summary = metrics.mot_summary({"a": (gt, results), "b": (gt, half)})
+    overall = summary.loc["OVERALL"]
+    assert overall["FN"] == summary.loc["a", "FN"] + summary.loc["b", "FN"]
+    expected = 1 - (summary.loc[["a", "b"], ["FN", "FP", "IDsw"]].sum().sum()
+                    / (2 * len(gt)))
+    assert overall["MOTA"] == pytest.approx(expected)
+
+
+def test_preprocessing_drops_boxes_on_distractors():
+    gt = pd.DataFrame({"frame": [1, 1], "id": [1, 2], "x": [0.0, 100.0], "y": [0.0, 0.0],
+                       "w": [20.0, 20.0], "h": [50.0, 50.0], "consider": [1, 0],
+                       "class": [1, 7], "visibility": [1.0, 1.0]})
+    results = pd.DataFrame({"frame": [1, 1, 1], "id": [5, 6, 7], "x": [0.0, 101.0, 300.0],
+                            "y": [0.0, 0.0, 0.0], "w": [20.0, 20.0, 20.0],
+                            "h": [50.0, 50.0, 50.0], "score": [1.0, 1.0, 1.0]})
+    kept_gt, kept = metrics.preprocess(gt, results)
+    assert kept_gt["id"].tolist() == [1]
+    assert kept["id"].tolist() == [5, 7]  # the box on the static person is not an FP
+    row = metrics.mot_summary({"s": (gt, results)}).loc["s"]
+    assert (row["FP"], row["FN"]) == (1, 0)
+
+
+def test_hota_is_perfect_on_gt_and_penalises_identity_swaps():
+    gt = mot.read_gt(TUD_GT)
+    perfect = metrics.mot_summary({"s": (gt, gt.assign(score=1.0))}).loc["s"]
+    assert perfect["HOTA"] == perfect["DetA"] == perfect["AssA"] == 1.0
+    # Swap two identities from the middle on: detection is untouched, association is not.
+    swapped = gt.assign(score=1.0)
+    late = swapped["frame"] > 35
+    a = swapped.loc[late & (swapped["id"] == 1)].index
+    b = swapped.loc[late & (swapped["id"] == 2)].index
+    swapped.loc[a, "id"], swapped.loc[b, "id"] = 2, 1
+    row = metrics.mot_summary({"s": (gt, swapped)}).loc["s"]
+    assert row["DetA"] == 1.0 and row["AssA"] < 0.95 and row["HOTA"] < 1.0
+    assert row["AssA"] <= row["HOTA"] <= row["DetA"]
+    sample = mot.read_results(TUD_TEST)
+    row = metrics.mot_summary({"s": (gt, sample)}).loc["s"]
+    assert 0.3 < row["HOTA"] < 0.5 and min(row["DetA"], row["AssA"]) <= row["HOTA"]
+
+
+def test_to_markdown_formats_percentages_counts_and_the_row_label():
+    gt = mot.read_gt(TUD_GT)
+    summary = metrics.mot_summary({"TUD-Campus": (gt, mot.read_results(TUD_TEST))})
+    text = metrics.to_markdown(summary, "Tracking")
+    lines = text.splitlines()
+    assert lines[0] == "# Tracking" and lines[2].startswith("| sequence | MOTA | FP |")
+    assert "| TUD-Campus | 52.6% | 13 | 150 | 7 |" in text
+    assert lines[-1].startswith("| **OVERALL** |")
+    assert metrics.to_markdown(summary, "T", row_label="tracker").splitlines()[2].startswith(
+        "| tracker |")
+
+
+def _sequence_with_gt(root, name: str):
+    """A MOTChallenge folder holding motmetrics' TUD-Campus gt (no images: not read)."""
+    folder = root / name
+    (folder / "gt").mkdir(parents=True)
+    gt = mot.read_gt(TUD_GT)
+    mot.write_seqinfo(folder / "seqinfo.ini", mot.SeqInfo(name, "img1", 25,
+                                                          int(gt["frame"].max()), 640, 480,
+                                                          ".jpg"))
+    mot.write_gt(folder / "gt" / "gt.txt", gt)
+    return folder
+
+
+def test_score_tracking_and_compare_variants_write_their_tables(tmp_path):
+    folder = _sequence_with_gt(tmp_path, "TUD-Campus")
+    results = tmp_path / "TUD-Campus.txt"
+    mot.write_results(results, mot.read_results(TUD_TEST))
+    summary = metrics.score_tracking([results], [folder], tmp_path / "mot_a.csv",
+                                     tmp_path / "mot_a.md", "Tracker a")
+    assert summary.loc["TUD-Campus", "MOTA"] == pytest.approx(0.526462, abs=1e-5)
+    back = pd.read_csv(tmp_path / "mot_a.csv", index_col=0)
+    assert list(back.index) == ["TUD-Campus", "OVERALL"]
+    assert (tmp_path / "mot_a.md").read_text().startswith("# Tracker a\n")
+    perfect = tmp_path / "perfect.txt"
+    mot.write_results(perfect, mot.read_gt(TUD_GT).assign(score=1.0))
+    metrics.score_tracking([perfect], [folder], tmp_path / "mot_b.csv",
+                           tmp_path / "mot_b.md", "Tracker b")
+    comparison = metrics.compare_variants([tmp_path / "mot_a.csv", tmp_path / "mot_b.csv"],
+                                          tmp_path / "cmp.csv", tmp_path / "cmp.md")
+    assert comparison.index.tolist() == ["a", "b"] and comparison.index.name == "tracker"
+    assert comparison.loc["b", "MOTA"] == 1.0
+    assert comparison.loc["a", "MOTA"] == pytest.approx(0.526462, abs=1e-5)
+    assert "| tracker |" in (tmp_path / "cmp.md").read_text()
+    with pytest.raises(ValueError, match="one --sequence-dirs entry per results file"):
+        metrics.score_tracking([results, perfect], [folder], tmp_path / "x.csv",
+                               tmp_path / "x.md", "x")

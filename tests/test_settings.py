@@ -1,0 +1,142 @@
+"""The one place config -> each stage's settings (msdoas.settings): every rule passes its
+stage complete settings, and each typed settings class has the config's values as defaults
+(one definition in effect)."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+
+import pytest
+
+from msdoas.config import load_config, load_schema, settings_from_section
+from msdoas.crops import CropSettings
+from msdoas.embedding import InferenceSettings, TrainSettings
+from msdoas.errors import ConfigError
+from msdoas.head import HeadSettings
+from msdoas.settings import STAGES, settings_json, stage_settings
+from msdoas.splits import SplitSettings
+from msdoas.tracking import VARIANTS
+from msdoas.tracking.tracker import TrackerSettings
+from msdoas.tracklets import TrackletSettings
+
+#: stage -> (typed settings class, the context of one of its jobs)
+TYPED = {
+    "crops": (CropSettings, {}),
+    "split": (SplitSettings, {}),
+    "train-embedding": (TrainSettings, {}),
+    "embed": (InferenceSettings, {}),
+    "embed-detections": (InferenceSettings, {}),
+    "tracklets": (TrackletSettings, {}),
+    "tracklet-summary": (TrackletSettings, {}),
+    "train-head": (HeadSettings, {"train_set": "TR1"}),
+    "track": (TrackerSettings, {"sequence": "SYN-08-FRCNN"}),
+}
+UNTYPED = {"preview": ("preview", "frames"), "overlay": ("tracker", "overlay_frames")}
+
+
+@pytest.fixture(scope="module")
+def config() -> dict:
+    return load_config()
+
+
+def test_every_stage_is_typed_or_a_plain_value():
+    assert set(STAGES) == set(TYPED) | set(UNTYPED)
+
+
+@pytest.mark.parametrize("stage", list(TYPED))
+def test_stage_settings_are_exactly_the_classes_fields(config, stage):
+    cls, context = TYPED[stage]
+    section = stage_settings(config, stage, **context)
+    names = {f.name for f in dataclasses.fields(cls)}
+    assert set(section) - names == set(), "keys the class does not know"
+    assert names - set(section) == set(), "fields the rule would leave to the defaults"
+    passed = json.loads(settings_json(config, stage, **context))  # what the rule passes
+    assert passed == json.loads(json.dumps(section))
+    assert list(passed) == sorted(section)  # sorted keys: a stable param
+
+
+@pytest.mark.parametrize("stage", [s for s in TYPED if TYPED[s][0] is not TrackletSettings])
+def test_defaults_are_the_configs_values(config, stage):
+    cls, context = TYPED[stage]
+    assert cls.from_config(stage_settings(config, stage, **context)) == cls()
+
+
+def test_tracklet_defaults_are_the_configs_values(config):
+    """sizes is stored as sorted (split, size) pairs: from_config builds that form."""
+    from_config = TrackletSettings.from_config(stage_settings(config, "tracklets"))
+    default = TrackletSettings()
+    assert from_config.sizes == tuple(sorted(config["tracklets"]["sizes"].items()))
+    for field in dataclasses.fields(TrackletSettings):
+        if field.name != "sizes":
+            assert getattr(from_config, field.name) == getattr(default, field.name), field.name
+    assert dict(default.sizes) == dict(from_config.sizes)  # the same sizes...
+
+
+def test_tracklet_defaults_equal_the_configs_settings_exactly(config):
+    assert TrackletSettings.from_config(stage_settings(config, "tracklets")) == \
+        TrackletSettings()
+
+
+@pytest.mark.parametrize("stage", list(UNTYPED))
+def test_plain_value_stages(config, stage):
+    section, key = UNTYPED[stage]
+    assert stage_settings(config, stage) == config[section][key]
+    assert isinstance(stage_settings(config, stage), int)
+
+
+def test_track_settings_resolve_the_detectors_thresholds(config):
+    frcnn = stage_settings(config, "track", sequence="SYN-08-FRCNN")
+    dpm = stage_settings(config, "track", sequence="SYN-08-DPM")
+    plain = stage_settings(config, "track", sequence="TUD-Campus")
+    scores = config["tracker"]["detector_scores"]
+    assert [dpm["low_score"], dpm["high_score"]] == scores["DPM"]
+    assert [frcnn["low_score"], frcnn["high_score"]] == scores["FRCNN"]
+    assert [plain["low_score"], plain["high_score"]] == scores["default"]
+    assert dpm != frcnn
+    assert {k for k in dpm if dpm[k] != frcnn[k]} == {"low_score", "high_score"}
+    assert frcnn["memory"] == config["tracklets"]["T"]
+    for settings in (frcnn, dpm, plain):
+        assert not {"overlay_frames", "real_sequences", "variants", "detector_scores",
+                    "head", "splits"} & set(settings)
+        TrackerSettings.from_config(settings)  # each one a complete, valid job
+
+
+def test_a_per_set_override_changes_only_that_sets_head(config):
+    edited = copy.deepcopy(config)
+    edited["head"]["per_set"] = {"TR3": {"lr": 0.1, "epochs": 12}}
+    base = {s: stage_settings(config, "train-head", train_set=s)
+            for s in ("TR1", "TR2", "TR3", "TR4", "TR5")}
+    for train_set, settings in base.items():
+        after = stage_settings(edited, "train-head", train_set=train_set)
+        if train_set == "TR3":
+            assert after == {**settings, "lr": 0.1, "epochs": 12}
+        else:
+            assert after == settings
+    assert "per_set" not in base["TR1"]
+
+
+def test_the_literal_head_gets_the_concat_contrast(config):
+    literal = stage_settings(config, "train-head", train_set="TR5", contrast="concat")
+    assert literal == {**stage_settings(config, "train-head", train_set="TR5"),
+                       "contrast": "concat"}
+    assert HeadSettings.from_config(literal).arch().contrast == "concat"
+
+
+def test_unknown_stage_and_strict_settings(config):
+    with pytest.raises(KeyError, match="no settings for stage 'nonsense'"):
+        stage_settings(config, "nonsense")
+    with pytest.raises(ConfigError, match=r"CropSettings: unknown settings \['classs'\]. "
+                                          r"Allowed: classes, min_visibility"):
+        settings_from_section(CropSettings, {"classs": [1]})
+    # Missing keys take the defaults; lists become tuples.
+    assert settings_from_section(CropSettings, {"classes": [1, 7]}) == CropSettings(
+        classes=(1, 7))
+    assert settings_from_section(SplitSettings, {}) == SplitSettings()
+
+
+def test_the_schemas_tracker_variants_are_the_trackers():
+    schema = load_schema()
+    variants = schema["properties"]["tracker"]["properties"]["variants"]
+    assert set(variants["items"]["enum"]) == set(VARIANTS)
