@@ -69,9 +69,12 @@ tracklets:               # feature-tracklet sets I-V (results/tracklets/{TR,VAL,
 
 head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1..5}.pt)
   hidden: 128            # LSTM hidden size: the agent feature F(a)
-  contrast: interaction  # interaction: [p, F(a), |p-F(a)|, p*F(a)] -> hidden ReLU -> 2 logits,
+  contrast: evidence     # evidence: interaction + the T single-shot distances of x0 to x1..xT
+                         # (sorted, and x1..x3 in order) -> hidden ReLU -> 2 logits, added;
+                         # interaction: [p, F(a), |p-F(a)|, p*F(a)] -> hidden ReLU -> 2 logits,
                          # with p = W F(d); concat: the paper's literal (separable) layer
   contrast_hidden: 64    # hidden units of the interaction contrast layer
+  evidence_hidden: 32    # hidden units of the evidence layer
   epochs: 8              # the epoch with the best VALi accuracy is kept
   batch_size: 128
   lr: 0.05               # Adagrad
@@ -81,6 +84,7 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
 
 evaluation:
   ablation_train_set: TR5   # the literal concat head is trained on this set
+  baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
 
 tracker:                 # online tracking-by-detection (results/tracking/<variant>/<SEQ>.txt)
   head: TR5              # the MS-DoAS head the msdoas variant uses

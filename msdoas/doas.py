@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+ORDERED_EVIDENCE = 3  # the evidence also gives the distances of x0 to x1..x3 in order
+
 
 def single_shot_doas(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Single-shot DoAS (paper Sec. 6.2): 1 - tanh(||a - b||^2 / 2), in (0, 1], 1 = identical.
@@ -26,3 +28,12 @@ def single_shot_doas_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, np.float32)
     d = np.square(a).sum(1)[:, None] + np.square(b).sum(1)[None, :] - 2.0 * (a @ b.T)
     return 1.0 - np.tanh(np.maximum(d, 0.0) / 2.0)
+
+
+def evidence_from_squared(squared: np.ndarray) -> np.ndarray:
+    """(P, T) squared distances of a detection to a track's last T features, most recent
+    first -> (P, T + 3) evidence, as
+    :func:`msdoas.head.evidence` computes it in training (the MS-DoAS head's evidence
+    contrast): 1 - single-shot DoAS, sorted, then x1..x3 in order."""
+    distance = np.tanh(np.maximum(squared, 0.0) / 2.0).astype(np.float32)
+    return np.concatenate([np.sort(distance, axis=1), distance[:, :ORDERED_EVIDENCE]], axis=1)

@@ -16,19 +16,26 @@ log = logging.getLogger(__name__)
 SINGLE_SHOT = "ssdoas"  # the single-shot baseline's model name in ROC file names
 SINGLE_SHOT_LABEL = "SS-DoAS"  # and its label in figures and tables
 LITERAL_PREFIX = "concat-"  # the literal concat head's model names, e.g. concat-TR5
+BASELINE_PREFIX = "distances-"  # the distance-set baseline's, e.g. distances-TR4
 
 
 def display_name(model: str) -> str:
-    """Row labels of the tables: TRi heads, the single-shot baseline, the literal head."""
+    """Row labels of the tables: TRi heads, the single-shot and distance-set baselines, the
+    literal head."""
     if model == SINGLE_SHOT:
         return f"{SINGLE_SHOT_LABEL} (single-shot, Euclidean)"
+    if model.startswith(BASELINE_PREFIX):
+        return f"distance-set MLP ({model[len(BASELINE_PREFIX):]})"
     if model.startswith(LITERAL_PREFIX):
         return f"literal concat head ({model[len(LITERAL_PREFIX):]})"
     return model
 
 
 def matrix_table(rocs: dict[tuple[str, str], "object"], metric: str):
-    """Rows = models, columns = test sets: the maximum of ``metric`` and its threshold."""
+    """Rows = models, columns = test sets: the maximum of ``metric`` over every ROC point
+    and its threshold (``TSj``, ``TSj_th``), and over the paper's threshold grid alone
+    (``TSj_grid``, multiples of 0.05, to compare with the paper); ``metric`` ``auc``: the
+    area under the ROC curve."""
     import pandas as pd
 
     models = list(dict.fromkeys(m for m, _ in rocs))
@@ -37,21 +44,33 @@ def matrix_table(rocs: dict[tuple[str, str], "object"], metric: str):
     for model in models:
         row: dict[str, object] = {"model": display_name(model)}
         for test in tests:
-            if (model, test) in rocs:
-                value, threshold = best_of(rocs[(model, test)], metric)
-                row[test], row[f"{test}_th"] = round(100 * value, 2), round(threshold, 3)
+            if (model, test) not in rocs:
+                continue
+            roc = rocs[(model, test)]
+            if metric == "auc":
+                row[test] = round(100 * float(roc["auc"].iloc[0]), 2)
+                continue
+            value, threshold = best_of(roc, metric)
+            row[test], row[f"{test}_th"] = round(100 * value, 2), round(threshold, 3)
+            row[f"{test}_grid"] = round(100 * best_of(roc, metric, grid_only=True)[0], 2)
         rows.append(row)
     return pd.DataFrame(rows)
 
 
+def _cell(row, test: str) -> str:
+    if test not in row or row[test] != row[test]:
+        return ""
+    if f"{test}_th" not in row:  # AUC
+        return f"{row[test]:.2f}"
+    return f"{row[test]:.2f} (th={row[f'{test}_th']:.3g}; grid {row[f'{test}_grid']:.2f})"
+
+
 def matrix_markdown(table, title: str) -> str:
-    tests = [c for c in table.columns if c != "model" and not c.endswith("_th")]
+    tests = [c for c in table.columns if c != "model" and not c.endswith(("_th", "_grid"))]
     lines = [f"# {title}", "", "| model | " + " | ".join(tests) + " |",
              "|---|" + "---|" * len(tests)]
     for _, row in table.iterrows():
-        cells = [f"{row[t]:.2f} (th={row[f'{t}_th']:.3g})" if t in row and row[t] == row[t]
-                 else "" for t in tests]
-        lines.append(f"| {row['model']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {row['model']} | " + " | ".join(_cell(row, t) for t in tests) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -101,8 +120,11 @@ def evaluate_single_shot(tracklets: Path, feature_paths: list[Path], out: Path) 
                f"{SINGLE_SHOT} on {tracklets}")
 
 
-TABLES = (("f1", "Maximum F1 score [%] and its threshold"),
-          ("accuracy", "Maximum accuracy [%] and its threshold"))
+TABLES = (("f1", "Maximum F1 score [%] and its threshold (grid: the maximum over the "
+                 "paper's thresholds, multiples of 0.05)"),
+          ("accuracy", "Maximum accuracy [%] and its threshold (grid: the maximum over the "
+                       "paper's thresholds, multiples of 0.05)"),
+          ("auc", "Area under the ROC curve [%]"))
 
 
 def write_tables(roc_paths: list[Path], out_dir: Path) -> None:

@@ -2,9 +2,14 @@
 layer on (F(d), F(a)) giving two logits; NZ1 = softmax(Z)[1] is the MS-DoAS.
 
 The LSTM reads x1..xT in the order given, most recent first as the paper says, and its last
-hidden state is F(a). Two contrast layers:
+hidden state is F(a). The contrast layers:
 
-* ``interaction`` (default): one linear projection W is shared by F(d) and the LSTM's
+* ``evidence`` (default): the interaction layer below plus per-element evidence, the T
+  single-shot distances of x0 to x1..xT (sorted, and x1..x3 in order) through a small ReLU
+  layer; the two logit pairs add up. A single-shot distance is the strongest cue the
+  embedding gives, and a contrast that sees only F(d) and F(a) never sees one (it lost to
+  the single-shot DoAS of x0 against x1 on every set without intruders).
+* ``interaction``: one linear projection W is shared by F(d) and the LSTM's
   inputs (the LSTM reads W x1..W xT), then [p, F(a), |p - F(a)|, p * F(a)] with p = W F(d)
   goes through a hidden ReLU layer to two logits, so the layer models how detection and
   agent relate.
@@ -12,6 +17,8 @@ hidden state is F(a). Two contrast layers:
   g(F(d)) + h(F(a)), additively separable, so for one agent it ranks detections the same
   way whatever the agent is, and on a balanced set it can do little better than chance. Kept
   as an ablation.
+* ``distances``: the evidence layer alone, no LSTM: the distance-set baseline of the
+  tables, which a multi-shot head has to beat.
 
 Training follows Algorithm 1: cross-entropy, Adagrad, weight decay, mini-batches; the epoch
 with the best accuracy on the VAL set of the same formulation is kept.
@@ -31,6 +38,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from msdoas.doas import ORDERED_EVIDENCE
 from msdoas.roc import max_accuracy
 from msdoas.features import FeatureBank, TrackletFeatures, load_tracklet_features
 from msdoas.modelio import fast_float_mode, load_module, save_checkpoint, use_bf16
@@ -40,7 +48,7 @@ from msdoas.config import StageSettings
 log = logging.getLogger(__name__)
 
 HEAD_FORMAT = "msdoas-head/1"
-CONTRASTS = ("interaction", "concat")
+CONTRASTS = ("evidence", "interaction", "concat", "distances")
 
 
 @dataclass(frozen=True)
@@ -49,25 +57,64 @@ class HeadArch:
     hidden: int = 128
     contrast: str = "interaction"
     contrast_hidden: int = 64
+    memory: int = 15  # T, the history length (the evidence has T + 3 entries)
+    evidence_hidden: int = 32
+
+    @property
+    def uses_lstm(self) -> bool:
+        return self.contrast != "distances"
+
+    @property
+    def uses_evidence(self) -> bool:
+        return self.contrast in ("evidence", "distances")
+
+    @property
+    def evidence_width(self) -> int:
+        return self.memory + min(ORDERED_EVIDENCE, self.memory)
+
+
+def evidence(detection: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+    """Per-element evidence of (B, D) x0 against its (B, T, D) history x1..xT: the T
+    single-shot distances tanh(||x0 - xi||^2 / 2) (1 - single-shot DoAS), sorted (how many
+    observations look like x0, whatever their order), then those of x1..x3 in order (the
+    most recent ones, which a re-identification after a short gap leans on)."""
+    distance = torch.tanh(torch.square(history - detection[:, None]).sum(-1) / 2)
+    return evidence_from_distances(distance)
+
+
+def evidence_from_distances(distance: torch.Tensor) -> torch.Tensor:
+    """(B, T) distances, most recent first -> (B, T + 3) evidence (see :func:`evidence`)."""
+    return torch.cat([torch.sort(distance, dim=1).values, distance[:, :ORDERED_EVIDENCE]], 1)
 
 
 class MSDoASHead(nn.Module):
+    """F(a) = LSTM(W x1, ..., W xT), p = W F(d), logits from the contrast layer."""
+
     def __init__(self, arch: HeadArch) -> None:
         super().__init__()
         if arch.contrast not in CONTRASTS:
             raise ValueError(f"contrast must be one of {CONTRASTS}, not {arch.contrast!r}")
         self.arch = arch
-        if arch.contrast == "interaction":
+        if arch.contrast in ("interaction", "evidence"):
             # One projection shared by the detection and the LSTM's inputs, so that F(d) and
             # F(a) are compared in one space.
             self.project = nn.Linear(arch.feature_dim, arch.hidden)
             self.lstm = nn.LSTM(arch.hidden, arch.hidden, batch_first=True)
             self.fc = nn.Sequential(nn.Linear(4 * arch.hidden, arch.contrast_hidden),
                                     nn.ReLU(), nn.Linear(arch.contrast_hidden, 2))
-        else:
+        elif arch.contrast == "concat":
             self.project = nn.Identity()
             self.lstm = nn.LSTM(arch.feature_dim, arch.hidden, batch_first=True)
             self.fc = nn.Linear(arch.feature_dim + arch.hidden, 2)
+        if arch.uses_evidence:
+            self.evidence_fc = nn.Sequential(
+                nn.Linear(arch.evidence_width, arch.evidence_hidden), nn.ReLU(),
+                nn.Linear(arch.evidence_hidden, 2))
+        if arch.contrast == "evidence":
+            # The LSTM branch starts silent: the head starts as the evidence model and
+            # learns from F(d) and F(a) what the distances miss.
+            nn.init.zeros_(self.fc[2].weight)
+            nn.init.zeros_(self.fc[2].bias)
 
     def encode_agents(self, history: torch.Tensor) -> torch.Tensor:
         """(A, T, D) features x1..xT, most recent first -> (A, H) agent features F(a)."""
@@ -79,32 +126,44 @@ class MSDoASHead(nn.Module):
         _, (hidden, _) = self.lstm(projected_history)
         return hidden[-1]
 
-    def contrast(self, detections: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
-        """Paired (N, D) F(d) and (N, H) F(a) -> (N, 2) logits (Z0 no match, Z1 match)."""
-        return self._contrast_projected(self.project(detections), agents)
+    def contrast(self, detections: torch.Tensor, agents: torch.Tensor | None,
+                 evidence: torch.Tensor | None = None) -> torch.Tensor:
+        """Paired (N, D) F(d), (N, H) F(a) and (N, T + 3) evidence -> (N, 2) logits (Z0 no
+        match, Z1 match); ``evidence`` only for the evidence contrasts."""
+        project = self.project if self.arch.uses_lstm else None
+        return self.contrast_projected(project(detections) if project else None, agents,
+                                       evidence)
 
-    def _contrast_projected(self, p: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
+    def contrast_projected(self, p: torch.Tensor | None, agents: torch.Tensor | None,
+                           evidence: torch.Tensor | None) -> torch.Tensor:
+        if self.arch.uses_evidence and evidence is None:
+            raise ValueError(f"the {self.arch.contrast} contrast needs the evidence")
+        if self.arch.contrast == "distances":
+            return self.evidence_fc(evidence)
         if self.arch.contrast == "concat":
             return self.fc(torch.cat([p, agents], dim=-1))
-        return self.fc(torch.cat([p, agents, (p - agents).abs(), p * agents], dim=-1))
+        logits = self.fc(torch.cat([p, agents, (p - agents).abs(), p * agents], dim=-1))
+        return logits + self.evidence_fc(evidence) if self.arch.uses_evidence else logits
 
     def forward(self, detection: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
-        return self.contrast(detection, self.encode_agents(history))
+        found = evidence(detection, history) if self.arch.uses_evidence else None
+        if not self.arch.uses_lstm:
+            return self.contrast_projected(None, None, found)
+        return self.contrast(detection, self.encode_agents(history), found)
 
     def doas(self, detection: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
         """MS-DoAS = NZ1 = softmax(Z)[:, 1] of each (detection, history) pair."""
-        return self.doas_projected(self.project(detection), self.project(history))
+        return torch.softmax(self(detection, history), dim=1)[:, 1]
 
-    def doas_projected(self, p: torch.Tensor, projected_history: torch.Tensor) -> torch.Tensor:
-        """:meth:`doas` from already projected detections and histories."""
-        agents = self.encode_projected(projected_history)
-        return torch.softmax(self._contrast_projected(p, agents), dim=1)[:, 1]
-
-    def doas_matrix(self, detections: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
+    def doas_matrix(self, detections: torch.Tensor, agents: torch.Tensor,
+                    evidence: torch.Tensor | None = None) -> torch.Tensor:
         """(A, N) MS-DoAS of every encoded agent against every detection (every pair through
-        the contrast layer; :class:`HeadInference` is the tracker's faster path)."""
+        the contrast layer; ``evidence`` (A, N, T + 3) for the evidence contrasts;
+        :class:`~msdoas.tracking.head_inference.HeadInference` is the tracker's path)."""
         a, n = agents.shape[0], detections.shape[0]
-        pairs = self.contrast(detections.repeat(a, 1), agents.repeat_interleave(n, dim=0))
+        flat = None if evidence is None else evidence.reshape(a * n, -1)
+        pairs = self.contrast(detections.repeat(a, 1), agents.repeat_interleave(n, dim=0),
+                              flat)
         return torch.softmax(pairs, dim=1)[:, 1].reshape(a, n)
 
 
@@ -113,8 +172,9 @@ class HeadSettings(StageSettings):
     """The ``head`` section of config.yaml."""
 
     hidden: int = 128
-    contrast: str = "interaction"
+    contrast: str = "evidence"
     contrast_hidden: int = 64
+    evidence_hidden: int = 32
     epochs: int = 8
     batch_size: int = 128
     lr: float = 0.05
@@ -122,9 +182,10 @@ class HeadSettings(StageSettings):
     bf16: str | bool = "auto"
 
 
-    def arch(self, feature_dim: int = 1000) -> HeadArch:
+    def arch(self, feature_dim: int = 1000, memory: int = 15) -> HeadArch:
         return HeadArch(feature_dim=feature_dim, hidden=self.hidden, contrast=self.contrast,
-                        contrast_hidden=self.contrast_hidden)
+                        contrast_hidden=self.contrast_hidden, memory=memory,
+                        evidence_hidden=self.evidence_hidden)
 
 
 @torch.no_grad()
@@ -134,20 +195,31 @@ def score(head: MSDoASHead, bank: FeatureBank, data: TrackletFeatures,
 
     Each feature the set uses is projected once (a test set of 10,000 tracklets names
     160,000 features but only ~27,000 distinct ones), and the batches gather the H-wide
-    projections instead of the D-wide features.
+    projections instead of the D-wide features; the evidence contrasts also gather the raw
+    features of each batch for its distances.
     """
     fast_float_mode()
     head.eval()
     if not len(data.rows):
         return np.zeros(0, np.float32)
-    used, inverse = np.unique(data.rows, return_inverse=True)
-    rows = torch.from_numpy(inverse.reshape(data.rows.shape))
-    projected = torch.cat([head.project(bank.matrix[torch.from_numpy(used[i:i + 8 * batch])])
-                           for i in range(0, len(used), 8 * batch)])
+    arch = head.arch
+    projected = rows = None
+    if arch.uses_lstm:
+        used, inverse = np.unique(data.rows, return_inverse=True)
+        rows = torch.from_numpy(inverse.reshape(data.rows.shape))
+        chunks = (torch.from_numpy(used[i:i + 8 * batch]) for i in range(0, len(used), 8 * batch))
+        projected = torch.cat([head.project(bank.matrix[chunk]) for chunk in chunks])
     out = []
-    for start in range(0, len(rows), batch):
-        x = projected[rows[start:start + batch]]
-        out.append(head.doas_projected(x[:, 0], x[:, 1:]).numpy())
+    for start in range(0, len(data.rows), batch):
+        found = p = agents = None
+        if arch.uses_evidence:
+            detection, history = bank.gather(data.rows[start:start + batch])
+            found = evidence(detection, history)
+        if arch.uses_lstm:
+            x = projected[rows[start:start + batch]]
+            p, agents = x[:, 0], head.encode_projected(x[:, 1:])
+        logits = head.contrast_projected(p, agents, found)
+        out.append(torch.softmax(logits, dim=1)[:, 1].numpy())
     return np.concatenate(out)
 
 
@@ -163,7 +235,7 @@ def train_head(bank: FeatureBank, train: TrackletFeatures, val: TrackletFeatures
     bf16 = bf16 or use_bf16(settings.bf16, torch.device("cpu"))
     log.info("%s: training with bf16 autocast: %s", name, bf16)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x4EAD]))
-    head = MSDoASHead(settings.arch(bank.matrix.shape[1]))
+    head = MSDoASHead(settings.arch(bank.matrix.shape[1], memory=train.rows.shape[1] - 1))
     optimiser = torch.optim.Adagrad(head.parameters(), lr=settings.lr,
                                     weight_decay=settings.weight_decay)
     loss_fn = nn.CrossEntropyLoss()

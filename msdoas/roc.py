@@ -104,8 +104,11 @@ def roc_table(scores: np.ndarray, labels: np.ndarray, grid_step: float = 0.05):
     return table[ROC_COLUMNS].reset_index(drop=True)
 
 
-def best_of(table, metric: str) -> tuple[float, float]:
-    """(maximum of ``metric`` over the table's thresholds, the threshold reaching it)."""
+def best_of(table, metric: str, grid_only: bool = False) -> tuple[float, float]:
+    """(maximum of ``metric`` over the table's thresholds, the threshold reaching it);
+    ``grid_only``: over the paper's grid (multiples of 0.05) alone."""
     finite = table[np.isfinite(table["threshold"])]
+    if grid_only:
+        finite = finite[finite["grid"].astype(bool)]
     row = finite.loc[finite[metric].idxmax()]
     return float(row[metric]), float(row["threshold"])

@@ -407,11 +407,9 @@ def generate(index: CropIndex, formulation: int, size: int, settings: TrackletSe
         # person): the x0 shares an identity with an intruder.
         neg_rows = np.flatnonzero(~is_positive & (rng.random(size) < settings.x0_from_intruder))
         if len(neg_rows):
-            # The first used column of a row is its smallest slot.
-            first = neg_rows * (T + 1) + chosen[0, neg_rows] + 1
-            intruder_rank = index.rank[flat_positions[first]]
-            lo, hi = index.rank_start[intruder_rank], index.rank_stop[intruder_rank]
-            positions[neg_rows, 0] = lo + (rng.random(len(neg_rows)) * (hi - lo)).astype(np.int32)
+            _x0_from_intruders(index, positions, neg_rows, chosen[0, neg_rows], agent, rng)
+        # An intruder may have been drawn as the very crop another negative asks about.
+        _x0_outside_history(index, positions, np.flatnonzero(~is_positive), agent, rng)
     _check_labels(index, positions, agent, is_positive, intruder_cells, T)
     gap0 = np.where(is_positive & ~intruder_at_x1,
                     index.frame[positions[:, 0]] - index.frame[positions[:, 1]], 0)
@@ -419,6 +417,44 @@ def generate(index: CropIndex, formulation: int, size: int, settings: TrackletSe
     return TrackletArrays(positions=np.take(positions, order, axis=0),
                           label=is_positive.astype(np.int8)[order], intruders=intruders[order],
                           steps=steps[order], gap0=gap0.astype(np.int32)[order])
+
+
+def _x0_from_intruders(index: CropIndex, positions: np.ndarray, rows: np.ndarray,
+                       first_slot: np.ndarray, agent: np.ndarray,
+                       rng: np.random.Generator) -> None:
+    """x0 of the negatives ``rows``: a crop of the identity of their first intruder (at
+    history slot ``first_slot``) that is none of the row's history crops, so the query is a
+    different observation of that person, not the intruder's own crop again. An identity
+    whose every crop is in the history gives another identity's crop instead."""
+    intruder_rank = index.rank[positions[rows, first_slot + 1]]
+    lo, hi = index.rank_start[intruder_rank], index.rank_stop[intruder_rank]
+    positions[rows, 0] = lo + (rng.random(len(rows)) * (hi - lo)).astype(np.int32)
+    todo = np.arange(len(rows))
+    for attempt in range(16):
+        todo = todo[(positions[rows[todo], 1:] == positions[rows[todo], :1]).any(axis=1)]
+        if not len(todo):
+            return
+        if attempt < 8:
+            draw = (rng.random(len(todo)) * (hi[todo] - lo[todo])).astype(np.int32)
+            positions[rows[todo], 0] = lo[todo] + draw
+        else:  # every crop of that identity may be in the history
+            positions[rows[todo], 0] = _other_identity(index, agent[rows[todo]], rng)
+    raise TrackletError("could not draw an x0 outside the history of "  # pragma: no cover
+                        f"{len(todo)} negatives")
+
+
+def _x0_outside_history(index: CropIndex, positions: np.ndarray, rows: np.ndarray,
+                        agent: np.ndarray, rng: np.random.Generator) -> None:
+    """Negatives ``rows`` whose x0 is one of their own history crops get another
+    identity's crop as x0 (a query is never an observation the agent already holds)."""
+    clash = rows[(positions[rows, 1:] == positions[rows, :1]).any(axis=1)]
+    for _ in range(16):
+        if not len(clash):
+            return
+        positions[clash, 0] = _other_identity(index, agent[clash], rng)
+        clash = clash[(positions[clash, 1:] == positions[clash, :1]).any(axis=1)]
+    raise TrackletError("could not draw an x0 outside the history of "  # pragma: no cover
+                        f"{len(clash)} negatives")
 
 
 def _check_labels(index: CropIndex, positions: np.ndarray, agent: np.ndarray,

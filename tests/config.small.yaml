@@ -49,14 +49,16 @@ tracklets:
   x0_from_intruder: 0.5
 head:
   hidden: 16
-  contrast: interaction
+  contrast: evidence
   contrast_hidden: 16
+  evidence_hidden: 8
   epochs: 1
   batch_size: 64
   lr: 0.05
   weight_decay: 0.0005
 evaluation:
   ablation_train_set: TR5
+  baseline_train_set: TR4
 tracker:
   head: TR5
   variants: [msdoas, ssdoas, motion]

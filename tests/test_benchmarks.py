@@ -28,19 +28,19 @@ def test_benchmark_table_sums_per_rule(tmp_path):
     _record(root / "track" / "msdoas" / "SYN-08-DPM.tsv", 2.0, 300.0)
     _record(root / "track" / "motion" / "SYN-08-DPM.tsv", 1.0, 100.0)
     _record(root / "mot_metrics" / "msdoas.tsv", 5.0, 200.0)
-    _record(root / "train_literal_head" / "concat-TR5.tsv", 7.0, 900.0)
+    _record(root / "train_reference_head" / "concat-TR5.tsv", 7.0, 900.0)
     _record(root / "train_head" / "TR1.tsv", 3.0, 800.0)
     table = benchmarks.write_table(root, tmp_path / "b.csv", tmp_path / "b.md")
     rows = table.set_index("rule")
     assert rows.loc["track", "jobs"] == 2 and rows.loc["track", "wall_s"] == 3.0
     assert rows.loc["track", "max_rss_mb"] == 300.0 and rows.loc["track", "cpu_s"] == 1.5
     assert rows.loc["mot_metrics", "jobs"] == 1
-    assert rows.loc["train_literal_head", "wall_s"] == 7.0
+    assert rows.loc["train_reference_head", "wall_s"] == 7.0
     assert rows.loc["train_head", "wall_s"] == 3.0
     assert table["rule"].iloc[-1] == "TOTAL" and rows.loc["TOTAL", "wall_s"] == 18.0
-    assert table["rule"].tolist()[:2] == ["train_literal_head", "mot_metrics"]  # slowest first
+    assert table["rule"].tolist()[:2] == ["train_reference_head", "mot_metrics"]  # slowest first
     assert pd.read_csv(tmp_path / "b.csv").shape == table.shape
-    assert "| train_literal_head | 1 | 7.0 |" in (tmp_path / "b.md").read_text()
+    assert "| train_reference_head | 1 | 7.0 |" in (tmp_path / "b.md").read_text()
     (root / "broken.tsv").write_text("not a record\n")
     with pytest.raises(MsdoasError, match="broken.tsv: not a Snakemake benchmark record"):
         benchmarks.read_records(root)
@@ -48,7 +48,7 @@ def test_benchmark_table_sums_per_rule(tmp_path):
 
 def test_rule_of_is_the_first_folder():
     assert benchmarks.rule_of("track/msdoas/SYN-08-DPM.tsv") == "track"
-    assert benchmarks.rule_of("train_literal_head/concat-TR5.tsv") == "train_literal_head"
+    assert benchmarks.rule_of("train_reference_head/concat-TR5.tsv") == "train_reference_head"
     records = benchmarks.summarise([])
     assert records.empty and "rule" in records.columns
 
@@ -77,7 +77,7 @@ def test_every_rule_writes_its_benchmark_under_its_own_name():
     with_records = {rule: path for rule, path in found.items() if path is not None}
     # The parser sees rules inside `if` blocks too (synth_sequence, tracking_overlay).
     assert {"synth_sequence", "crops", "identity_split", "train_embedding", "embed_features",
-            "tracklets", "tracklet_summary", "train_head", "train_literal_head",
+            "tracklets", "tracklet_summary", "train_head", "train_reference_head",
             "evaluate_head", "evaluate_single_shot", "tables", "roc_figures",
             "embed_detections", "track", "mot_metrics", "mot_comparison",
             "tracking_overlay", "preview"} <= set(with_records)

@@ -31,7 +31,7 @@ def test_roc_files_are_named_model_underscore_test_set(tmp_path):
 
 def test_write_tables_gives_the_best_f1_and_accuracy_of_each_model_and_test_set(tmp_path):
     rng = np.random.default_rng(2)
-    paths, best = [], {}
+    paths, best, grid_inputs = [], {}, {}
     for model in ("TR1", "TR2", SINGLE_SHOT, "concat-TR5"):
         for test in ("TS1", "TS2"):
             labels = rng.random(120) < 0.5
@@ -40,23 +40,37 @@ def test_write_tables_gives_the_best_f1_and_accuracy_of_each_model_and_test_set(
             roc_table(scores, labels).to_csv(path, index=False)
             paths.append(path)
             best[(model, test)] = max_accuracy(scores, labels)
+            grid_inputs[(model, test)] = (scores, labels)
     out = tmp_path / "tables"
     evaluation.write_tables(paths, out)
     accuracy = pd.read_csv(out / "accuracy.csv")
     assert accuracy["model"].tolist() == ["TR1", "TR2", f"{SINGLE_SHOT_LABEL} (single-shot, "
                                           "Euclidean)", "literal concat head (TR5)"]
-    assert list(accuracy.columns) == ["model", "TS1", "TS1_th", "TS2", "TS2_th"]
+    assert list(accuracy.columns) == ["model", "TS1", "TS1_th", "TS1_grid", "TS2", "TS2_th",
+                                      "TS2_grid"]
     for row, model in zip(accuracy.itertuples(index=False), ("TR1", "TR2", SINGLE_SHOT,
                                                                "concat-TR5")):
         for test in ("TS1", "TS2"):
             value, threshold = best[(model, test)]
             assert getattr(row, test) == pytest.approx(round(100 * value, 2))
             assert getattr(row, f"{test}_th") == pytest.approx(round(threshold, 3))
+            # The paper's grid (multiples of 0.05) is a subset of the ROC points.
+            table = roc_table(*grid_inputs[(model, test)])
+            grid = table[table["grid"]]
+            assert getattr(row, f"{test}_grid") == pytest.approx(
+                round(100 * grid["accuracy"].max(), 2))
+            assert getattr(row, f"{test}_grid") <= getattr(row, test)
     f1 = pd.read_csv(out / "f1.csv")
     assert f1.shape == accuracy.shape and (f1[["TS1", "TS2"]] <= 100).all().all()
     markdown = (out / "accuracy.md").read_text()
-    assert markdown.startswith("# Maximum accuracy [%] and its threshold\n")
-    assert "| TR1 | " in markdown and (out / "f1.md").is_file()
+    assert markdown.startswith("# Maximum accuracy [%] and its threshold (grid")
+    assert "| TR1 | " in markdown and "; grid " in markdown and (out / "f1.md").is_file()
+    auc = pd.read_csv(out / "auc.csv")
+    assert list(auc.columns) == ["model", "TS1", "TS2"]
+    for row, model in zip(auc.itertuples(index=False), ("TR1", "TR2", SINGLE_SHOT,
+                                                          "concat-TR5")):
+        assert row.TS1 == pytest.approx(round(100 * roc_table(*grid_inputs[(model, "TS1")])
+                                              ["auc"].iloc[0], 2))
 
 
 def test_evaluate_single_shot_and_a_head_write_their_roc_files(tmp_path):

@@ -83,6 +83,7 @@ def _synthetic_bank(seed: int = 0):
     keys = crops["seq"] + ":" + crops["id"].astype(str)
     prototypes = {k: rng.normal(0, 1, D) for k in keys.unique()}
     feats = np.stack([prototypes[k] for k in keys]) + rng.normal(0, 0.6, (len(crops), D))
+    feats /= np.linalg.norm(feats, axis=1, keepdims=True)  # unit length, as the embedding's
     per_seq = {seq: feats[(crops["seq"] == seq).to_numpy()].astype(np.float32)
                for seq in sorted(crops["seq"].unique())}
     return crops, identities, FeatureBank(per_seq)
@@ -102,10 +103,13 @@ def test_a_small_training_beats_chance_and_the_literal_head_does_not():
     val = bank.resolve(_set(crops, identities, "val", 4, 600, 2))
     test = bank.resolve(_set(crops, identities, "test", 4, 1000, 3))
     settings = HeadSettings(hidden=16, contrast_hidden=16, epochs=5, batch_size=64, lr=0.05)
-    head, history = train_head(bank, train, val, settings, seed=0, progress=False)
-    assert history["train_loss"].iloc[-1] < history["train_loss"].iloc[0]
-    accuracy, _ = max_accuracy(score(head, bank, test), test.label)
-    assert accuracy > 0.8
+    assert settings.contrast == "evidence"  # the default
+    for contrast in ("evidence", "interaction"):
+        trained = HeadSettings(**{**settings.__dict__, "contrast": contrast})
+        head, history = train_head(bank, train, val, trained, seed=0, progress=False)
+        assert history["train_loss"].iloc[-1] < history["train_loss"].iloc[0]
+        accuracy, _ = max_accuracy(score(head, bank, test), test.label)
+        assert accuracy > 0.8, contrast
     literal_settings = HeadSettings(**{**settings.__dict__, "contrast": "concat"})
     literal, _ = train_head(bank, train, val, literal_settings, seed=0, progress=False)
     literal_accuracy, _ = max_accuracy(score(literal, bank, test), test.label)
@@ -136,13 +140,17 @@ def test_head_files_round_trip_and_refuse_a_mismatch(tmp_path):
         load_head(tmp_path / "truncated.pt")
 
 
-@pytest.mark.parametrize("contrast", ["interaction", "concat"])
+@pytest.mark.parametrize("contrast", ["evidence", "interaction", "concat", "distances"])
 def test_score_projects_each_feature_once_and_matches_the_forward(contrast):
     torch.manual_seed(4)
-    head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast=contrast)).eval()
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast=contrast, memory=T)).eval()
+    if contrast == "evidence":
+        with torch.no_grad():  # its LSTM branch starts silent: give it weights
+            torch.nn.init.normal_(head.fc[2].weight)
     rng = np.random.default_rng(4)
-    bank = FeatureBank({"A": rng.normal(size=(30, D)).astype(np.float32),
-                        "B": rng.normal(size=(20, D)).astype(np.float32)})
+    unit = lambda n: (lambda x: x / np.linalg.norm(x, axis=1, keepdims=True))(  # noqa: E731
+        rng.normal(size=(n, D))).astype(np.float32)
+    bank = FeatureBank({"A": unit(30), "B": unit(20)})
     rows = rng.integers(0, 50, size=(37, T + 1))  # repeats, as real tracklet sets have
     data = TrackletFeatures(rows=rows, label=rng.integers(0, 2, 37))
     got = score(head, bank, data, batch=8)  # several batches
@@ -151,3 +159,35 @@ def test_score_projects_each_feature_once_and_matches_the_forward(contrast):
         want = head.doas(detection, history).numpy()
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     assert score(head, bank, TrackletFeatures(rows=rows[:0], label=data.label[:0])).shape == (0,)
+
+
+def test_evidence_is_the_sorted_single_shot_distances_then_the_latest_three():
+    from msdoas.doas import evidence_from_squared, single_shot_doas
+    from msdoas.head import evidence
+    rng = np.random.default_rng(9)
+    x0 = rng.normal(size=(2, D)).astype(np.float32) / 4
+    history = rng.normal(size=(2, T, D)).astype(np.float32) / 4
+    got = evidence(torch.from_numpy(x0), torch.from_numpy(history)).numpy()
+    distance = 1 - single_shot_doas(x0[:, None], history)  # (2, T): tanh(||x0 - xi||^2 / 2)
+    assert got.shape == (2, T + 3)
+    np.testing.assert_allclose(got[:, :T], np.sort(distance, axis=1), rtol=1e-5)
+    np.testing.assert_allclose(got[:, T:], distance[:, :3], rtol=1e-5)
+    squared = np.square(history - x0[:, None]).sum(-1)
+    np.testing.assert_allclose(evidence_from_squared(squared), got, rtol=1e-5, atol=1e-6)
+
+
+def test_the_distance_baseline_has_no_lstm_and_reads_only_the_evidence():
+    from msdoas.head import evidence
+    torch.manual_seed(1)
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast="distances", memory=T,
+                               evidence_hidden=5)).eval()
+    assert not hasattr(head, "lstm") and not hasattr(head, "project")
+    x0, history = torch.randn(3, D), torch.randn(3, T, D)
+    with torch.no_grad():
+        want = torch.softmax(head.evidence_fc(evidence(x0, history)), dim=1)[:, 1]
+        np.testing.assert_allclose(head.doas(x0, history).numpy(), want.numpy(), rtol=1e-6)
+        # Permuting x4..xT changes nothing (sorted), permuting x1..x3 does (in order).
+        later = torch.cat([history[:, :3], history[:, 3:].flip(1)], dim=1)
+        np.testing.assert_allclose(head.doas(x0, later).numpy(), want.numpy(), rtol=1e-6)
+    with pytest.raises(ValueError, match="needs the evidence"):
+        head.contrast_projected(None, None, None)

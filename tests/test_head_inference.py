@@ -51,3 +51,46 @@ def test_encode_pads_the_batch_and_returns_only_the_tracks_asked():
     # A track's F(a) does not depend on the others in its batch (nor on the padding).
     np.testing.assert_allclose(fast.encode(projected[3:4]), agents[3:4], rtol=1e-5, atol=1e-6)
     assert fast.history_entries(projected) is projected  # fp32: stored as projected
+
+
+def _perturb_evidence_branch(head: MSDoASHead) -> None:
+    """The evidence head starts with a silent LSTM branch (zero last layer): give it
+    weights, so a test sees both branches."""
+    with torch.no_grad():
+        torch.nn.init.normal_(head.fc[2].weight, std=0.5)
+        torch.nn.init.normal_(head.fc[2].bias, std=0.5)
+
+
+def test_the_evidence_contrast_equals_the_heads_forward_on_each_pair():
+    """With the evidence contrast, HeadInference adds the evidence branch computed from
+    squared distances (doas.evidence_from_squared, as the tracker has them) to the
+    interaction branch, and gives the module's own MS-DoAS of each (detection, history)."""
+    from msdoas.doas import evidence_from_squared
+    torch.manual_seed(7)
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=16, contrast="evidence", memory=T,
+                               evidence_hidden=8)).eval()
+    _perturb_evidence_branch(head)
+    # Unit-length features, as the embedding's: distances in [0, 4], evidence not saturated.
+    dets = torch.nn.functional.normalize(torch.randn(4, D), dim=1)
+    histories = torch.nn.functional.normalize(torch.randn(3, T, D), dim=2)
+    histories[1] = dets[2] + 0.05 * histories[1]  # a track that looks like detection 2
+    fast = HeadInference(head)
+    projected = fast.project(histories.numpy().reshape(-1, D)).reshape(3, T, -1)
+    agents = fast.encode(fast.history_entries(projected))
+    p = fast.project(dets.numpy())
+    squared = np.square(histories.numpy()[:, None] - dets.numpy()[None, :, None]).sum(-1)
+    found = evidence_from_squared(squared.reshape(12, T)).reshape(3, 4, -1)
+    got = fast.doas_matrix(p, agents, found)
+    with torch.no_grad():
+        want = np.array([[float(head.doas(dets[n:n + 1], histories[a:a + 1])[0])
+                          for n in range(4)] for a in range(3)])
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert got[1, 2] > np.delete(got[1], 2).max()  # the look-alike track is the best match
+    with pytest.raises(ValueError, match="needs each pair's evidence"):
+        fast.pair_doas(p[:1], agents[:1])
+
+
+def test_a_head_without_lstm_cannot_track():
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast="distances", memory=T))
+    with pytest.raises(ValueError, match="multi-shot head"):
+        HeadInference(head)

@@ -351,26 +351,30 @@ def test_unchanged_histories_are_not_encoded_again(lstm_batches):
     assert lstm_batches == [8]  # one batch for the two matched tracks
 
 
-@pytest.mark.parametrize("contrast", ["interaction", "concat"])
+@pytest.mark.parametrize("contrast", ["evidence", "interaction", "concat"])
 def test_cached_projections_give_the_heads_own_doas(contrast):
-    """The tracker keeps projected features and splits the FC layer; the DoAS it uses must
-    equal the head's plain forward pass over the raw last-T features."""
+    """The tracker keeps projected features (and, for the evidence contrast, the raw last T
+    features and their norms) and splits the FC layers; the DoAS it uses must equal the
+    head's plain forward pass over the raw last-T features."""
     torch.manual_seed(1)
     head = MSDoASHead(HeadArch(feature_dim=12, hidden=6, contrast=contrast,
-                               contrast_hidden=5)).eval()
+                               contrast_hidden=5, memory=4, evidence_hidden=3)).eval()
+    if contrast == "evidence":
+        with torch.no_grad():  # its LSTM branch starts silent: give it weights
+            torch.nn.init.normal_(head.fc[2].weight)
     rng = np.random.default_rng(1)
     tracker = Tracker(TrackerSettings(min_hits=1, gating=False, min_iou=0.0, bf16=False,
                                       memory=4), "msdoas", head)
     raw: dict[int, list[np.ndarray]] = {}
     boxes = np.array([[10.0, 10, 20, 50], [100.0, 10, 20, 50], [200.0, 10, 20, 50]])
     for frame in range(6):
-        feats = rng.normal(size=(3, 12)).astype(np.float32)
+        feats = rng.normal(size=(3, 12)).astype(np.float32) / 3  # distances not saturated
         out = tracker.update(boxes + frame, np.full(3, 0.9), feats)
         for (tid, _, _), f in zip(sorted(out, key=lambda o: o[0]), feats):
             raw.setdefault(tid, []).insert(0, f)
     memory = tracker.appearance.memory
     assert (memory.observed >= 4).all()  # every track is mature
-    detections = rng.normal(size=(5, 12)).astype(np.float32)
+    detections = rng.normal(size=(5, 12)).astype(np.float32) / 3
     got = _all_pairs(tracker, detections)
     for a, track_id in enumerate(tracker.state.ids.tolist()):
         history = torch.from_numpy(np.stack(raw[track_id][:4]))

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import pandas as pd
 import pytest
 
@@ -254,3 +256,30 @@ def test_the_stage_builds_and_summarises_sets_from_crops_files(world, tmp_path):
     assert summary["tracklets"].tolist() == [300, 100]
     assert (summary["positives"] == summary["negatives"]).all()
     assert pd.read_csv(tmp_path / "summary.csv").shape == summary.shape
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**31), formulation=st.sampled_from([4, 5]),
+       people=st.integers(3, 9), min_len=st.integers(16, 22))
+def test_a_negatives_query_is_never_a_crop_of_its_own_history(seed, formulation, people,
+                                                             min_len):
+    """x0 of a negative drawn from an intruder's identity is a *different* crop of that
+    person, and no intruder is drawn as the very crop a negative asks about, even in small
+    worlds where identities have few crops (the generator redraws until it is not)."""
+    crops, identities = make_world(seed % 1000, sequences=3, people=people, min_len=min_len,
+                                   max_len=min_len + 10)
+    index = build_index(crops, identities, "train")
+    arrays = generate(index, formulation, 400, SETTINGS, np.random.default_rng(seed))
+    negatives = arrays.positions[arrays.label == 0]
+    assert not (negatives[:, 1:] == negatives[:, :1]).any(axis=1).any()
+
+
+def test_negatives_still_ask_about_their_intruders_as_often_as_set(world):
+    """The redraws keep x0_from_intruder's share: about half the IV negatives (0.5, plus
+    the random other identities that happen to be an intruder's)."""
+    crops, identities = world
+    index = build_index(crops, identities, "train")
+    arrays = generate(index, 4, 3000, SETTINGS, np.random.default_rng(3))
+    ranks = index.rank[arrays.positions[arrays.label == 0]]
+    asks_intruder = (ranks[:, 1:] == ranks[:, :1]).any(axis=1)
+    assert 0.45 < asks_intruder.mean() < 0.75

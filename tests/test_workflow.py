@@ -32,8 +32,8 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
     counts = job_counts(out.stdout)
     assert counts == {"synth_sequence": 14, "preview": 2, "crops": 14, "identity_split": 1,
                       "train_embedding": 1, "embed_features": 14, "tracklets": 15,
-                      "tracklet_summary": 1, "train_head": 5, "train_literal_head": 1,
-                      "evaluate_head": 30, "evaluate_single_shot": 5, "tables": 1,
+                      "tracklet_summary": 1, "train_head": 5, "train_reference_head": 2,
+                      "evaluate_head": 35, "evaluate_single_shot": 5, "tables": 1,
                       "roc_figures": 1, "embed_detections": 7, "track": 63, "mot_metrics": 3,
                       "mot_comparison": 1,
                       "tracking_overlay": 1, "benchmark_table": 1,
@@ -107,7 +107,7 @@ def test_small_run_then_incremental_rebuilds(small_run):
         return job_counts(snakemake(tmp_path, "-n", "all", "--configfile", str(edited)).stdout)
 
     tracking = {"mot_comparison": 1, "tracking_overlay": 1, "benchmark_table": 1, "all": 1}
-    heads = {"train_head": 5, "train_literal_head": 1, "evaluate_head": 30, "tables": 1,
+    heads = {"train_head": 5, "train_reference_head": 2, "evaluate_head": 35, "tables": 1,
              "roc_figures": 1}
     tracklets = {"tracklets": 15, "tracklet_summary": 1}
     # Crops feed everything learnt, and the appearance trackers, not the motion tracker.
@@ -137,8 +137,11 @@ def test_small_run_then_incremental_rebuilds(small_run):
     after_tables = {"tables": 1, "roc_figures": 1, "benchmark_table": 1, "all": 1}
     one_head = {"train_head": 1, "evaluate_head": 5, **after_tables}
     assert dry_run_with("head", "per_set", {"TR3": {"lr": 0.1}}) == one_head
+    # TR4's own settings also rerun the distance-set baseline, which trains on TR4.
+    assert dry_run_with("head", "per_set", {"TR4": {"lr": 0.1}}) == {
+        **one_head, "train_reference_head": 1, "evaluate_head": 10}
     assert dry_run_with("head", "per_set", {"TR5": {"epochs": 2}}) == {
-        **one_head, "train_literal_head": 1, "evaluate_head": 10, "track": 3,
+        **one_head, "train_reference_head": 1, "evaluate_head": 10, "track": 3,
         "mot_metrics": 1, **tracking}
     # A tracker setting reruns only tracking and its metrics.
     assert dry_run_with("tracker", "max_age", 10) == {"track": 9, "mot_metrics": 3,

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msdoas.doas import single_shot_doas_matrix
+from msdoas.doas import evidence_from_squared, single_shot_doas_matrix
 from msdoas.tracking.state import RowArrays
 
 MOTION, SINGLE_SHOT, MULTI_SHOT = "motion", "ssdoas", "msdoas"
@@ -104,6 +104,9 @@ class AgentMemory(RowArrays):
 
     latest: np.ndarray  # (A, D) float32 latest features (young tracks)
     history: np.ndarray  # (A, T, H) projections of the last T features (float32, or bf16 bits)
+    raw: np.ndarray  # (A, T, D) float32 last T features, a ring (width 0 without evidence)
+    raw_norm: np.ndarray  # (A, T) float32 their squared norms
+    newest: np.ndarray  # (A,) the ring slot of the most recent feature
     observed: np.ndarray  # (A,) features seen
     agent: np.ndarray  # (A, hidden) float32 F(a) of the history, valid where agent_fresh
     agent_fresh: np.ndarray  # (A,) bool
@@ -122,6 +125,8 @@ class MultiShot(MotionOnly):
         self.memory_length = memory
         self.memory: AgentMemory | None = None
         self.encoded = self.entries = None
+        self.evidence = self.scorer.arch.uses_evidence
+        self.norms = np.zeros(0, np.float32)
 
     def begin_frame(self, features: np.ndarray | None) -> None:
         """Project the frame's detections once, and round them once for the histories."""
@@ -130,6 +135,8 @@ class MultiShot(MotionOnly):
         if len(self.features):
             self.encoded = self.scorer.project(self.features)
             self.entries = self.scorer.history_entries(self.encoded)
+            if self.evidence:
+                self.norms = np.square(self.features).sum(axis=1)
 
     def similarity(self, feasible: np.ndarray, high: np.ndarray) -> np.ndarray:
         similarity = np.zeros(feasible.shape)
@@ -147,8 +154,25 @@ class MultiShot(MotionOnly):
             self._encode_stale(agent)
             pair_rows, pair_cols = np.nonzero(feasible[agent])
             similarity[agent[pair_rows], pair_cols] = self.scorer.pair_doas(
-                self.encoded[high[pair_cols]], memory.agent[agent[pair_rows]])
+                self.encoded[high[pair_cols]], memory.agent[agent[pair_rows]],
+                self._evidence(agent, high, pair_rows, pair_cols))
         return similarity
+
+    def _evidence(self, agent: np.ndarray, high: np.ndarray, pair_rows: np.ndarray,
+                  pair_cols: np.ndarray) -> np.ndarray | None:
+        """(P, T + 3) evidence of the pairs: squared distances of each detection to the
+        track's last T features by one product, ||x||^2 + ||d||^2 - 2 x.d, put most
+        recent first (the raw features are a ring: a hit writes one row, shifts none)."""
+        if not self.evidence:
+            return None
+        memory, T = self.memory, self.memory_length
+        raw = memory.raw[agent]  # (A', T, D)
+        detections = self.features[high]
+        dots = (raw.reshape(-1, raw.shape[2]) @ detections.T).reshape(len(agent), T, -1)
+        squared = memory.raw_norm[agent][:, :, None] + self.norms[high][None, None] - 2 * dots
+        recent_first = (memory.newest[agent][:, None] - np.arange(T)) % T  # (A', T)
+        slots = recent_first[pair_rows]
+        return evidence_from_squared(squared[pair_rows[:, None], slots, pair_cols[:, None]])
 
     def _encode_stale(self, rows: np.ndarray) -> None:
         """F(a) of the tracks ``rows`` whose history changed since it was last encoded."""
@@ -167,13 +191,24 @@ class MultiShot(MotionOnly):
         memory.latest[rows[young]] = self.features[dets[young]]
         memory.history[rows, 1:] = memory.history[rows, :-1]
         memory.history[rows, 0] = self.entries[dets]
+        if self.evidence:
+            slot = memory.newest[rows] = (memory.newest[rows] + 1) % self.memory_length
+            memory.raw[rows, slot] = self.features[dets]
+            memory.raw_norm[rows, slot] = self.norms[dets]
         memory.agent_fresh[rows] = False
 
     def born(self, dets: np.ndarray) -> None:
         n = len(dets)
         history = np.zeros((n, self.memory_length, self.entries.shape[1]), self.entries.dtype)
         history[:, 0] = self.entries[dets]
-        new = AgentMemory(self.features[dets], history, np.ones(n, np.int64),
+        width = self.features.shape[1] if self.evidence else 0
+        raw = np.zeros((n, self.memory_length, width), np.float32)
+        raw_norm = np.zeros((n, self.memory_length), np.float32)
+        if self.evidence:
+            raw[:, 0] = self.features[dets]
+            raw_norm[:, 0] = self.norms[dets]
+        new = AgentMemory(self.features[dets], history, raw, raw_norm, np.zeros(n, np.int64),
+                          np.ones(n, np.int64),
                           np.zeros((n, self.scorer.hidden_size), np.float32),
                           np.zeros(n, bool))
         self.memory = new if self.memory is None else self.memory.extend(new)

@@ -25,14 +25,18 @@ class HeadInference:
     """
 
     def __init__(self, head: MSDoASHead, bf16: bool = False) -> None:
+        if not head.arch.uses_lstm:
+            raise ValueError(f"a {head.arch.contrast!r} head has no LSTM: the tracker needs a "
+                             "multi-shot head (contrast evidence, interaction or concat)")
         self.arch = head.arch
         self.bf16 = bf16
+        self.interaction = head.arch.contrast in ("interaction", "evidence")
         lstm_dtype = torch.bfloat16 if bf16 else torch.float32
         with torch.no_grad():
             self.lstm_weights = [w.detach().to(lstm_dtype).contiguous()
                                  for w in head.lstm._flat_weights]
             self.hidden_size = head.lstm.hidden_size
-            if self.arch.contrast == "interaction":
+            if self.interaction:
                 self.project_weight = head.project.weight.detach().T.contiguous()
                 self.project_bias = head.project.bias.detach().clone()
                 first, last = head.fc[0], head.fc[2]
@@ -48,11 +52,17 @@ class HeadInference:
                 d = self.arch.feature_dim
                 self.wp, self.wa = w[:d].copy(), w[d:].copy()
                 self.b_out = float(head.fc.bias[1] - head.fc.bias[0])
+            if self.arch.uses_evidence:  # Z1 - Z0 of the evidence branch, added
+                first, last = head.evidence_fc[0], head.evidence_fc[2]
+                self.evidence_weight = first.weight.detach().T.contiguous().numpy()
+                self.evidence_bias = first.bias.detach().numpy().copy()
+                self.evidence_out = (last.weight[1] - last.weight[0]).detach().numpy().copy()
+                self.evidence_out_bias = float(last.bias[1] - last.bias[0])
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def project(self, features: np.ndarray) -> np.ndarray:
         """(N, D) detection features -> (N, H) projections p = W F(d), fp32 (concat: F(d))."""
-        if self.arch.contrast != "interaction":
+        if not self.interaction:
             return features
         with torch.inference_mode():
             return torch.addmm(self.project_bias, torch.from_numpy(features),
@@ -86,9 +96,11 @@ class HeadInference:
                                       False, True)
             return hidden[0, :count].float().numpy()
 
-    def pair_doas(self, p: np.ndarray, agents: np.ndarray) -> np.ndarray:
-        """MS-DoAS of paired (P, H) projections and (P, hidden) agents."""
-        if self.arch.contrast != "interaction":
+    def pair_doas(self, p: np.ndarray, agents: np.ndarray,
+                  evidence: np.ndarray | None = None) -> np.ndarray:
+        """MS-DoAS of paired (P, H) projections, (P, hidden) agents and, for the evidence
+        contrast, their (P, T + 3) evidence (:func:`evidence_from_distances`)."""
+        if not self.interaction:
             return _logistic(p @ self.wp + agents @ self.wa + self.b_out)
         pair = np.concatenate([np.abs(p - agents), p * agents], axis=1)
         hidden = pair @ self.w_pair
@@ -96,12 +108,23 @@ class HeadInference:
         hidden += agents @ self.wa
         hidden += self.first_bias
         np.maximum(hidden, 0.0, out=hidden)
-        return _logistic(hidden @ self.w_out + self.b_out)
+        logit = hidden @ self.w_out + self.b_out
+        if self.arch.uses_evidence:
+            if evidence is None:
+                raise ValueError("the evidence contrast needs each pair's evidence")
+            found = evidence @ self.evidence_weight
+            found += self.evidence_bias
+            np.maximum(found, 0.0, out=found)
+            logit += found @ self.evidence_out + self.evidence_out_bias
+        return _logistic(logit)
 
-    def doas_matrix(self, p: np.ndarray, agents: np.ndarray) -> np.ndarray:
-        """(A, N) MS-DoAS of every agent against every projected detection."""
+    def doas_matrix(self, p: np.ndarray, agents: np.ndarray,
+                    evidence: np.ndarray | None = None) -> np.ndarray:
+        """(A, N) MS-DoAS of every agent against every projected detection (``evidence``:
+        (A, N, T + 3), for the evidence contrast)."""
         rows, cols = np.divmod(np.arange(len(agents) * len(p)), len(p))
-        return self.pair_doas(p[cols], agents[rows]).reshape(len(agents), len(p))
+        flat = None if evidence is None else evidence.reshape(len(rows), -1)
+        return self.pair_doas(p[cols], agents[rows], flat).reshape(len(agents), len(p))
 
 
 def _logistic(z: np.ndarray) -> np.ndarray:

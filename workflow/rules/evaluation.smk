@@ -2,16 +2,18 @@
 # single-shot baseline and the literal head on each TSj; tables and ROC figures.
 
 ABLATION = config["evaluation"]["ablation_train_set"]
+BASELINE = config["evaluation"]["baseline_train_set"]
 MATRIX_ROCS = expand("results/roc/TR{i}_TS{j}.csv", i=range(1, 6), j=range(1, 6))
-EXTRA_ROCS = expand("results/roc/ssdoas_TS{j}.csv", j=range(1, 6)) + expand(
-    "results/roc/concat-{tr}_TS{j}.csv", tr=ABLATION, j=range(1, 6))
+EXTRA_ROCS = (expand("results/roc/ssdoas_TS{j}.csv", j=range(1, 6))
+              + expand("results/roc/distances-{tr}_TS{j}.csv", tr=BASELINE, j=range(1, 6))
+              + expand("results/roc/concat-{tr}_TS{j}.csv", tr=ABLATION, j=range(1, 6)))
 ROC_FIGURES = expand("results/figures/roc_TR{i}.png", i=range(1, 6)) + expand(
     "results/figures/roc_TS{j}.png", j=range(1, 6))
 
 
 wildcard_constraints:
     j=r"[1-5]",
-    head=r"(concat-)?TR[1-5]",
+    head=r"((concat|distances)-)?TR[1-5]",
 
 
 rule evaluate_head:
@@ -59,15 +61,18 @@ rule evaluate_single_shot:
 
 
 rule tables:
-    """Tables 2 and 3 of the paper: maximum F1 and accuracy with their thresholds."""
+    """Tables 2 and 3 of the paper: maximum F1 and accuracy with their thresholds (over
+    every ROC point and over the paper's 0.05 grid), and the AUC of every cell."""
     input:
         MATRIX_ROCS + EXTRA_ROCS,
     output:
         f1=report("results/tables/f1.csv", caption="../report/f1.rst", category="Tables"),
         accuracy=report("results/tables/accuracy.csv", caption="../report/accuracy.rst",
                         category="Tables"),
+        auc=report("results/tables/auc.csv", caption="../report/auc.rst", category="Tables"),
         f1_md="results/tables/f1.md",
         accuracy_md="results/tables/accuracy.md",
+        auc_md="results/tables/auc.md",
     params:
         code=code_version("tables"),
     threads: 1

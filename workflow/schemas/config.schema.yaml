@@ -200,11 +200,12 @@ properties:
     description: The MS-DoAS head (LSTM + contrast layer) and its training (Algorithm 1).
     type: object
     additionalProperties: false
-    required: [hidden, contrast, contrast_hidden, epochs, batch_size, lr, weight_decay]
+    required: [hidden, contrast, contrast_hidden, evidence_hidden, epochs, batch_size, lr, weight_decay]
     properties: &head_properties
       hidden: {description: LSTM hidden size (the agent feature F(a))., type: integer, minimum: 1, maximum: 4096}
-      contrast: {description: "interaction (default) or concat (the literal, separable layer).", enum: [interaction, concat]}
+      contrast: {description: "evidence (default: interaction plus the per-element single-shot distances), interaction (F(d) and F(a) only) or concat (the literal, separable layer).", enum: [evidence, interaction, concat]}
       contrast_hidden: {description: Hidden units of the interaction contrast layer., type: integer, minimum: 1, maximum: 4096}
+      evidence_hidden: {description: Hidden units of the evidence layer (the evidence contrast and the distance-set baseline)., type: integer, minimum: 1, maximum: 4096}
       epochs: {description: Training epochs; the best on VALi is kept., type: integer, minimum: 1, maximum: 1000}
       batch_size: {description: Tracklets per mini-batch., type: integer, minimum: 1, maximum: 65536}
       lr: {description: Adagrad learning rate., type: number, exclusiveMinimum: 0, maximum: 10}
@@ -223,9 +224,10 @@ properties:
   evaluation:
     type: object
     additionalProperties: false
-    required: [ablation_train_set]
+    required: [ablation_train_set, baseline_train_set]
     properties:
       ablation_train_set: {description: Training set of the literal concat head., enum: [TR1, TR2, TR3, TR4, TR5]}
+      baseline_train_set: {description: "Training set of the distance-set baseline (an MLP on the sorted single-shot distances of x0 to x1..xT, no LSTM).", enum: [TR1, TR2, TR3, TR4, TR5]}
   tracker:
     description: The online tracker and its variants.
     type: object
