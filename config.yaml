@@ -85,6 +85,8 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
 evaluation:
   ablation_train_set: TR5   # the literal concat head is trained on this set
   baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
+  spread_seeds: [1, 2, 3]   # head seeds of `snakemake --cores 2 seed_spread` (not part of all):
+                            # TR4 and TR5 trained once per seed, mean +- sd on TS4 and TS5
 
 tracker:                 # online tracking-by-detection (results/tracking/<variant>/<SEQ>.txt)
   head: TR5              # the MS-DoAS head the msdoas variant uses

@@ -130,6 +130,11 @@ def cmd_tables(args: argparse.Namespace) -> None:
     write_tables(args.rocs, args.out_dir)
 
 
+def cmd_seed_spread(args: argparse.Namespace) -> None:
+    from msdoas.evaluation import seed_spread
+    seed_spread(args.rocs, args.out_csv, args.out_md)
+
+
 def cmd_roc_figures(args: argparse.Namespace) -> None:
     from msdoas.evaluation import roc_figures
     roc_figures(args.rocs, args.out_dir)
@@ -259,6 +264,9 @@ def _commands() -> list[Command]:
             _path("--tracklets"), _paths("--features"), _path("--out"), THREADS)),
         Command("tables", "max F1 / accuracy tables from ROC files", cmd_tables, (
             _paths("--rocs", "results/roc/<MODEL>_<TS>.csv files"), _path("--out-dir"))),
+        Command("seed-spread", "mean and sd of max accuracy over head seeds",
+                cmd_seed_spread, (_paths("--rocs", "<MODEL>-seed<S>_<TS>.csv files"),
+                                  _path("--out-csv"), _path("--out-md"))),
         Command("roc-figures", "ROC figures per model and per test set", cmd_roc_figures, (
             _paths("--rocs"), _path("--out-dir"))),
         Command("embed-detections", "features of every detection of a sequence's detector "

@@ -153,3 +153,27 @@ def roc_figures(roc_paths: list[Path], out_dir: Path) -> None:
         curves = {(SINGLE_SHOT_LABEL if m == SINGLE_SHOT else m): rocs[(m, test)]
                   for m in models if (m, test) in rocs}
         roc_figure(curves, f"test set {test}", out / f"roc_{test}.png")
+
+
+def seed_spread(roc_paths: list[Path], out_csv: Path, out_md: Path):
+    """Stage seed-spread: per head (``TRi`` of ``TRi-seedS``) and test set, the mean and
+    standard deviation (ddof 1) of the max accuracy [%] over the seeds."""
+    import pandas as pd
+
+    from msdoas.atomic import atomic_path, write_text_atomic
+    rows = []
+    for (model, test), roc in read_rocs(roc_paths).items():
+        head, _, seed = model.partition("-seed")
+        rows.append({"model": head, "seed": int(seed), "test": test,
+                     "accuracy": 100 * best_of(roc, "accuracy")[0]})
+    runs = pd.DataFrame(rows)
+    spread = (runs.groupby(["model", "test"])["accuracy"].agg(["mean", "std", "count"])
+              .round(2).reset_index().rename(columns={"count": "seeds"}))
+    with atomic_path(out_csv) as tmp:
+        spread.to_csv(tmp, index=False)
+    lines = ["# Max accuracy [%] over the head seeds (mean +- sd)", "",
+             "| model | test | mean +- sd | seeds |", "|---|---|---|---|"]
+    lines += [f"| {r.model} | {r.test} | {r.mean:.2f} +- {r.std:.2f} | {r.seeds} |"
+              for r in spread.itertuples(index=False)]
+    write_text_atomic(out_md, "\n".join(lines) + "\n")
+    return spread

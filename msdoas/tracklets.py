@@ -14,7 +14,9 @@ from the identities of one split only. With d_n = f(x_n) - f(x_{n+1}):
       tracklet has at least one.
 * IV  as I, then 1..N positions of x1..xT replaced by intruders of other identities (N < T/2,
       so the agent stays the strict mode). In negatives, x0 takes the identity of one of the
-      intruders with probability ``x0_from_intruder`` (the harder case the paper notes).
+      intruders with probability ``x0_from_intruder`` (the harder case the paper notes):
+      another crop of that person, never one of the tracklet's own history crops (no
+      negative's x0 is a crop of its history).
 * V   III plus the intruders of IV.
 
 Negatives' x0 and intruders are crops of any sequence of the same split (cross-sequence);

@@ -59,6 +59,7 @@ head:
 evaluation:
   ablation_train_set: TR5
   baseline_train_set: TR4
+  spread_seeds: [1, 2]
 tracker:
   head: TR5
   variants: [msdoas, ssdoas, motion]

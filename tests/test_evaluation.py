@@ -98,3 +98,23 @@ def test_evaluate_single_shot_and_a_head_write_their_roc_files(tmp_path):
     want = roc_table(score(head, bank, data), data.label)
     pd.testing.assert_frame_equal(pd.read_csv(out), want, check_dtype=False,
                                   check_exact=False, rtol=1e-5)
+
+
+def test_seed_spread_gives_mean_and_sd_over_seeds(tmp_path):
+    rng = np.random.default_rng(5)
+    paths, accuracy = [], {}
+    for seed in (1, 2, 3):
+        for test in ("TS4", "TS5"):
+            labels = rng.random(200) < 0.5
+            scores = np.round(np.clip(labels * 0.5 + rng.random(200) * 0.5, 0, 1), 3)
+            path = tmp_path / f"TR4-seed{seed}_{test}.csv"
+            roc_table(scores, labels).to_csv(path, index=False)
+            paths.append(path)
+            accuracy.setdefault(test, []).append(100 * max_accuracy(scores, labels)[0])
+    spread = evaluation.seed_spread(paths, tmp_path / "s.csv", tmp_path / "s.md")
+    assert spread[["model", "test", "seeds"]].values.tolist() == [["TR4", "TS4", 3],
+                                                                   ["TR4", "TS5", 3]]
+    for row in spread.itertuples(index=False):
+        assert row.mean == pytest.approx(round(np.mean(accuracy[row.test]), 2))
+        assert row.std == pytest.approx(round(np.std(accuracy[row.test], ddof=1), 2))
+    assert "| TR4 | TS5 | " in (tmp_path / "s.md").read_text()

@@ -87,7 +87,8 @@ def test_small_run_then_incremental_rebuilds(small_run):
     assert (tmp_path / "results" / "embedding" / "model.pt").stat().st_size > 0
     accuracy = pd.read_csv(tmp_path / "results" / "tables" / "accuracy.csv")
     assert accuracy["model"].tolist()[:5] == [f"TR{i}" for i in range(1, 6)]
-    assert len(accuracy) == 7 and accuracy[[f"TS{j}" for j in range(1, 6)]].notna().all().all()
+    assert len(accuracy) == 8 and accuracy[[f"TS{j}" for j in range(1, 6)]].notna().all().all()
+    assert accuracy["model"].tolist()[6] == "distance-set MLP (TR4)"
     roc = pd.read_csv(tmp_path / "results" / "roc" / "TR4_TS5.csv")
     assert list(roc.columns) == ["threshold", "tp", "fp", "tn", "fn", "tpr", "fpr", "ppv",
                                  "f1", "accuracy", "grid", "auc"]

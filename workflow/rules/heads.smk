@@ -67,3 +67,86 @@ rule train_reference_head:
         "python -m msdoas train-head --threads {threads} --train {input.train} --val {input.val}"
         " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
         " --out-model {output.model} --out-history {output.history} 2> {log}"
+
+
+# The seed spread (not part of all): `snakemake --cores 2 seed_spread` trains TR4 and TR5
+# once per evaluation.spread_seeds and scores each on TS4 and TS5.
+SPREAD_SEEDS = config["evaluation"]["spread_seeds"]
+SPREAD_ROCS = expand("results/seeds/roc/TR{i}-seed{s}_TS{j}.csv", i=(4, 5), s=SPREAD_SEEDS,
+                     j=(4, 5))
+
+
+rule train_head_seed:
+    """One head trained with one of the spread seeds (the seed is its only difference)."""
+    input:
+        train="results/tracklets/TR{i}.parquet",
+        val="results/tracklets/VAL{i}.parquet",
+        features=FEATURES,
+    output:
+        model="results/seeds/TR{i}-seed{s}.pt",
+        history="results/seeds/TR{i}-seed{s}.csv",
+    wildcard_constraints:
+        s=r"\d+",
+    params:
+        code=code_version("train-head"),
+        settings=lambda w: settings_json(config, "train-head", train_set=f"TR{w.i}"),
+        seed=lambda w: 1000 * int(w.s) + int(w.i),
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=180,
+    benchmark:
+        "results/benchmarks/train_head_seed/TR{i}-seed{s}.tsv"
+    log:
+        "results/logs/seeds/TR{i}-seed{s}.log",
+    shell:
+        "python -m msdoas train-head --threads {threads} --train {input.train} --val {input.val}"
+        " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
+        " --out-model {output.model} --out-history {output.history} 2> {log}"
+
+
+rule evaluate_head_seed:
+    input:
+        model="results/seeds/TR{i}-seed{s}.pt",
+        tracklets="results/tracklets/TS{j}.parquet",
+        features=FEATURES,
+    output:
+        "results/seeds/roc/TR{i}-seed{s}_TS{j}.csv",
+    wildcard_constraints:
+        s=r"\d+",
+    params:
+        code=code_version("evaluate"),
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=30,
+    benchmark:
+        "results/benchmarks/evaluate_head_seed/TR{i}-seed{s}_TS{j}.tsv"
+    log:
+        "results/logs/seeds/roc_TR{i}-seed{s}_TS{j}.log",
+    shell:
+        "python -m msdoas evaluate --threads {threads} --model {input.model} --tracklets {input.tracklets}"
+        " --features {input.features} --out {output} 2> {log}"
+
+
+rule seed_spread:
+    """Mean and standard deviation over the spread seeds of TR4's and TR5's max accuracy
+    on TS4 and TS5."""
+    input:
+        SPREAD_ROCS,
+    output:
+        csv="results/tables/seed_spread.csv",
+        md="results/tables/seed_spread.md",
+    params:
+        code=code_version("seed-spread"),
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=5,
+    benchmark:
+        "results/benchmarks/seed_spread/seed_spread.tsv"
+    log:
+        "results/logs/seeds/spread.log",
+    shell:
+        "python -m msdoas seed-spread --rocs {input} --out-csv {output.csv} --out-md {output.md}"
+        " 2> {log}"

@@ -224,10 +224,16 @@ properties:
   evaluation:
     type: object
     additionalProperties: false
-    required: [ablation_train_set, baseline_train_set]
+    required: [ablation_train_set, baseline_train_set, spread_seeds]
     properties:
       ablation_train_set: {description: Training set of the literal concat head., enum: [TR1, TR2, TR3, TR4, TR5]}
       baseline_train_set: {description: "Training set of the distance-set baseline (an MLP on the sorted single-shot distances of x0 to x1..xT, no LSTM).", enum: [TR1, TR2, TR3, TR4, TR5]}
+      spread_seeds:
+        description: "Head seeds of the seed_spread target (not part of all): TR4 and TR5 are trained once per seed, and their max accuracy on TS4 and TS5 is given as mean and sd."
+        type: array
+        minItems: 2
+        uniqueItems: true
+        items: {type: integer, minimum: 0}
   tracker:
     description: The online tracker and its variants.
     type: object
