@@ -163,6 +163,23 @@ def cmd_mot_metrics(args: argparse.Namespace) -> None:
     score_tracking(args.results, args.sequence_dirs, args.out_csv, args.out_md, args.title)
 
 
+def cmd_trackeval_export(args: argparse.Namespace) -> None:
+    from msdoas.errors import MsdoasError
+    from msdoas.metrics import export_trackeval
+    per_variant = len(args.sequence_dirs)
+    if len(args.results) != per_variant * len(args.variants):
+        raise MsdoasError("give one --results file per variant and sequence, variant by "
+                          "variant in --variants order")
+    results = {v: args.results[k * per_variant:(k + 1) * per_variant]
+               for k, v in enumerate(args.variants)}
+    export_trackeval(results, args.sequence_dirs, args.out, args.benchmark)
+
+
+def cmd_submission(args: argparse.Namespace) -> None:
+    from msdoas.mot import pack_submission
+    log.info("submission written to %s", pack_submission(args.results, args.out))
+
+
 def cmd_mot_comparison(args: argparse.Namespace) -> None:
     from msdoas.metrics import compare_variants
     compare_variants(args.tables, args.out_csv, args.out_md)
@@ -223,7 +240,12 @@ class Command:
 
 
 def _commands() -> list[Command]:
-    from msdoas.tracking.appearance import VARIANTS
+    """Every command, in the order of the stages."""
+    return _learning_commands() + _tracking_commands()
+
+
+def _learning_commands() -> list[Command]:
+    """The data and learning stages' commands, up to the 5x5 evaluation."""
     return [
         Command("validate-config", "check a config file", cmd_validate_config, (CONFIG,)),
         Command("sequences", "list the dataset's sequence folders", cmd_sequences, (
@@ -269,6 +291,13 @@ def _commands() -> list[Command]:
                                   _path("--out-csv"), _path("--out-md"))),
         Command("roc-figures", "ROC figures per model and per test set", cmd_roc_figures, (
             _paths("--rocs"), _path("--out-dir"))),
+    ]
+
+
+def _tracking_commands() -> list[Command]:
+    """The tracking stages' commands (detection features, tracker, metrics, exports)."""
+    from msdoas.tracking.appearance import VARIANTS
+    return [
         Command("embed-detections", "features of every detection of a sequence's detector "
                 "copies", cmd_embed_detections, (
                     _path("--model"), _paths("--sequence-dirs", "copies sharing frames"),
@@ -290,6 +319,15 @@ def _commands() -> list[Command]:
             _paths("--results"), _paths("--sequence-dirs"),
             (("--title",), {"default": "Tracking"}), _path("--out-csv"), _path("--out-md"),
             THREADS)),
+        Command("trackeval-export", "gt and results in TrackEval's folder layout",
+                cmd_trackeval_export, (
+                    _paths("--results", "variant by variant, one file per sequence"),
+                    (("--variants",), {"nargs": "+", "required": True}),
+                    _paths("--sequence-dirs"), (("--benchmark",), {"required": True}),
+                    _path("--out"))),
+        Command("submission", "pack results files as a MOTChallenge submission zip",
+                cmd_submission, (_paths("--results", "one file per sequence folder"),
+                                  _path("--out"))),
         Command("mot-comparison", "one table of the variants' global metrics",
                 cmd_mot_comparison, (_paths("--tables"), _path("--out-csv"),
                                      _path("--out-md"))),

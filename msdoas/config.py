@@ -76,9 +76,64 @@ def _semantic_checks(config: dict[str, Any]) -> list[str]:
     return problems
 
 
+_TRUE, _FALSE = ("true", "yes", "on"), ("false", "no", "off")
+
+
+def _parsed_scalar(text: str, schema: dict[str, Any]) -> Any:
+    """``text`` as the schema's non-string type, or ``text`` itself if it is none of them."""
+    types = schema.get("type", [])
+    types = [types] if isinstance(types, str) else list(types)
+    allowed = schema.get("enum")
+    if "string" in types or (allowed is not None and text in allowed):
+        return text
+    lowered = text.strip().lower()
+    candidates = []
+    if lowered in _TRUE + _FALSE:
+        candidates.append(lowered in _TRUE)
+    if re.fullmatch(r"[+-]?\d+", text.strip()):
+        candidates.append(int(text))
+    try:
+        candidates.append(float(text))
+    except ValueError:
+        pass
+    for value in candidates:
+        if allowed is not None and value in allowed and not isinstance(value, float):
+            return value
+        if isinstance(value, bool) and "boolean" in types:
+            return value
+        if (isinstance(value, int) and not isinstance(value, bool)
+                and ("integer" in types or "number" in types)):
+            return value
+        if isinstance(value, float) and "number" in types:
+            return value
+    return text
+
+
+def coerce_strings(value: Any, schema: dict[str, Any]) -> Any:
+    """Strings where the schema wants a number or a boolean, parsed (``--config`` hands nested
+    values to the workflow as strings: ``tracker='{appearance_weight: 0.5}'`` gives '0.5').
+    Strings the schema allows (``auto`` of ``auto|true|false``, paths) stay strings."""
+    if isinstance(value, str):
+        return _parsed_scalar(value, schema)
+    if isinstance(value, dict):
+        properties = schema.get("properties", {})
+        patterns = schema.get("patternProperties", {})
+        for key in list(value):
+            sub = properties.get(key) or next(
+                (s for p, s in patterns.items() if re.search(p, str(key))), None)
+            if sub is not None:
+                value[key] = coerce_strings(value[key], sub)
+        return value
+    if isinstance(value, list) and isinstance(schema.get("items"), dict):
+        return [coerce_strings(item, schema["items"]) for item in value]
+    return value
+
+
 def validate_config(config: dict[str, Any]) -> dict[str, Any]:
-    """Raise :class:`ConfigError` listing every problem; return the config unchanged if none."""
+    """Raise :class:`ConfigError` listing every problem; return the config (its strings that
+    stand for numbers or booleans parsed, in place: :func:`coerce_strings`) if none."""
     schema = load_schema()
+    coerce_strings(config, schema)
     validator = jsonschema.Draft202012Validator(schema)
     problems = []
     for error in sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path)):

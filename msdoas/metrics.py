@@ -1,18 +1,22 @@
-"""MOTChallenge tracking metrics (paper Table 4) with py-motmetrics.
+"""MOTChallenge tracking metrics (paper Table 4), counted as the official devkit and
+TrackEval count them.
 
 Preprocessing follows the official MOT17 evaluation: per frame, tracker boxes matched
 (Hungarian, IoU >= 0.5) to gt boxes of distractor classes (2 person on vehicle, 7 static
 person, 8 distractor, 12 reflection) are dropped; gt is kept where ``consider != 0`` and
-class = 1 (MOT15 gt reads as class 1); visibility is not used. Boxes then match at
-IoU >= 0.5. Global values accumulate the counts over sequences, as the benchmark does
-(not an average of per-sequence percentages).
+class = 1 (MOT15 gt reads as class 1); visibility is not used. The metrics are TrackEval's
+own classes (the reference implementation) on those boxes: ``CLEAR`` (MOTA, FP, FN, IDsw,
+MT/ML, MOTP, detection precision and recall), ``Identity`` (IDF1 and the paper's P/R:
+identity precision IDP and recall IDR) and ``HOTA`` (HOTA, DetA, AssA, averaged over its 19
+IoU thresholds). An ID switch is counted against a gt's match in the previous frame it was
+matched in, as the devkit does; py-motmetrics 1.4 counts against any earlier match
+(py-motmetrics issue 132) and finds fewer, so it is only a cross-check here
+(:func:`accumulate`, the FP and FN it agrees on). Global values combine the sequences as
+TrackEval does (counts summed, not percentages averaged).
 
-The IoU matrix comes from :mod:`msdoas.boxes`: motmetrics 1.4.0's ``iou_matrix`` calls
-``np.asfarray``, which NumPy 2 removed. HOTA, DetA and AssA come from TrackEval's ``HOTA`` metric class (the
-reference implementation), fed with the same preprocessed boxes; TrackEval is installed with
-``pip install --no-deps trackeval==1.3.0`` because its package metadata asks for
-opencv-python, which would clash with opencv-python-headless (its metric classes need only
-NumPy and SciPy). Global HOTA combines the sequences as TrackEval does.
+TrackEval is installed with ``pip install --no-deps trackeval==1.3.0`` because its package
+metadata asks for opencv-python, which would clash with opencv-python-headless (its metric
+classes need only NumPy and SciPy).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
 
-from msdoas.atomic import atomic_path, write_text_atomic
+from msdoas.atomic import atomic_dir, atomic_path, write_text_atomic
 from msdoas.boxes import iou
 
 log = logging.getLogger(__name__)
@@ -34,25 +38,29 @@ log = logging.getLogger(__name__)
 DISTRACTOR_CLASSES = (2, 7, 8, 12)
 IOU_THRESHOLD = 0.5
 
-#: (motmetrics name, column name in our tables)
-METRICS = [("mota", "MOTA"), ("num_false_positives", "FP"), ("num_misses", "FN"),
-           ("num_switches", "IDsw"), ("idf1", "IDF1"), ("mostly_tracked", "MT"),
-           ("mostly_lost", "ML"), ("precision", "P"), ("recall", "R"),
-           ("num_unique_objects", "GT"), ("motp", "MOTP")]
-PERCENT = {"MOTA", "IDF1", "P", "R", "MT", "ML", "HOTA", "DetA", "AssA"}
-HOTA_FIELDS = ("HOTA", "DetA", "AssA")
+#: (TrackEval metric class, field, column of our tables); MT and ML become shares of GT.
+FIELDS = [("CLEAR", "MOTA", "MOTA"), ("CLEAR", "CLR_FP", "FP"), ("CLEAR", "CLR_FN", "FN"),
+          ("CLEAR", "IDSW", "IDsw"), ("Identity", "IDF1", "IDF1"), ("Identity", "IDP", "IDP"),
+          ("Identity", "IDR", "IDR"), ("CLEAR", "MT", "MT"), ("CLEAR", "ML", "ML"),
+          ("CLEAR", "CLR_Pr", "DetPr"), ("CLEAR", "CLR_Re", "DetRe"), ("CLEAR", "MOTP", "MOTP"),
+          ("HOTA", "HOTA", "HOTA"), ("HOTA", "DetA", "DetA"), ("HOTA", "AssA", "AssA")]
+COLUMNS = [c for _, _, c in FIELDS[:11]] + ["GT"] + [c for _, _, c in FIELDS[11:]]
+PERCENT = {"MOTA", "IDF1", "IDP", "IDR", "DetPr", "DetRe", "MT", "ML", "HOTA", "DetA", "AssA"}
 
 
-def _hota_metric():
+def _trackeval_metrics() -> dict:
+    """TrackEval's CLEAR, Identity and HOTA metric classes at the MOTChallenge settings."""
     import contextlib
     import io
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # TrackEval prints optional-import notes
-            from trackeval.metrics import HOTA
+            from trackeval.metrics import CLEAR, HOTA, Identity
     except ImportError as exc:
-        raise ImportError("HOTA needs TrackEval: pip install --no-deps trackeval==1.3.0 "
-                          "(see README)") from exc
-    return HOTA(config={"PRINT_CONFIG": False})
+        raise ImportError("the MOT metrics need TrackEval: pip install --no-deps "
+                          "trackeval==1.3.0 (see README)") from exc
+    quiet = {"PRINT_CONFIG": False}
+    return {"CLEAR": CLEAR(dict(quiet, THRESHOLD=IOU_THRESHOLD)),
+            "Identity": Identity(dict(quiet, THRESHOLD=IOU_THRESHOLD)), "HOTA": HOTA(quiet)}
 
 
 def _by_frame(table: pd.DataFrame) -> tuple[dict, np.ndarray, np.ndarray]:
@@ -122,31 +130,32 @@ def accumulate(gt: pd.DataFrame, results: pd.DataFrame) -> mm.MOTAccumulator:
     return acc
 
 
+def _row(results: dict) -> dict:
+    """One table row from TrackEval's per-metric results of a sequence (or combined)."""
+    row = {}
+    for metric, field, column in FIELDS:
+        value = results[metric][field]
+        row[column] = float(np.mean(value)) if metric == "HOTA" else value
+    clear = results["CLEAR"]
+    row["GT"] = int(clear["MT"] + clear["PT"] + clear["ML"])
+    row["MT"], row["ML"] = (clear[k] / max(row["GT"], 1) for k in ("MT", "ML"))
+    return row
+
+
 def mot_summary(sequences: Mapping[str, tuple[pd.DataFrame, pd.DataFrame]]) -> pd.DataFrame:
     """Per sequence and global (row "OVERALL") metrics of {name: (gt, results)}."""
-    names, accs, hota_results = [], [], {}
-    hota = _hota_metric()
+    metrics = _trackeval_metrics()
+    per_sequence: dict[str, dict] = {}
     for name, (gt, results) in sequences.items():
-        kept_gt, kept_results = preprocess(gt, results)
-        names.append(name)
-        accs.append(accumulate(kept_gt, kept_results))
-        hota_results[name] = hota.eval_sequence(hota_data(kept_gt, kept_results))
-    handler = mm.metrics.create()
-    summary = handler.compute_many(accs, metrics=[m for m, _ in METRICS], names=names,
-                                   generate_overall=len(accs) > 1)
-    summary = summary.rename(columns=dict(METRICS))
-    if len(accs) == 1:
-        overall = summary.iloc[[0]].copy()
-        overall.index = ["OVERALL"]
-        summary = pd.concat([summary, overall])
-    # MT and ML as shares of the gt trajectories, as the paper reports them.
-    summary["MT"] = summary["MT"] / summary["GT"].clip(lower=1)
-    summary["ML"] = summary["ML"] / summary["GT"].clip(lower=1)
-    combined = dict(hota_results, OVERALL=hota.combine_sequences(hota_results))
-    for field in HOTA_FIELDS:  # averaged over TrackEval's 19 IoU thresholds, as it reports
-        summary[field] = [float(np.mean(combined[name][field])) for name in summary.index]
+        data = hota_data(*preprocess(gt, results))
+        per_sequence[name] = {m: metric.eval_sequence(data) for m, metric in metrics.items()}
+    combined = {m: metric.combine_sequences({n: r[m] for n, r in per_sequence.items()})
+                for m, metric in metrics.items()}
+    rows = {name: _row(r) for name, r in per_sequence.items()}
+    rows["OVERALL"] = _row(combined)
+    summary = pd.DataFrame.from_dict(rows, orient="index")[COLUMNS]
     summary.index.name = "sequence"
-    return summary[[c for _, c in METRICS] + list(HOTA_FIELDS)]
+    return summary
 
 
 def to_markdown(summary: pd.DataFrame, title: str, row_label: str = "sequence") -> str:
@@ -185,13 +194,17 @@ def score_tracking(result_paths: list[Path], sequence_dirs: list[Path], out_csv:
             log.info("%s: no gt, not scored", seq.name)
             continue
         pairs[seq.name] = (seq.read_gt(), mot.read_results(result, seq.info.seq_length))
-    summary = mot_summary(pairs)
+    if pairs:
+        summary = mot_summary(pairs)
+    else:  # every tracked sequence lacks gt (a MOT17 test split): nothing to score
+        summary = pd.DataFrame(columns=COLUMNS, index=pd.Index([], name="sequence"))
     with atomic_path(out_csv) as tmp:
         summary.to_csv(tmp)
     write_text_atomic(out_md, to_markdown(summary, title))
-    overall = summary.loc["OVERALL"]
-    log.info("%s: MOTA %.3f IDF1 %.3f IDsw %d", title, overall["MOTA"], overall["IDF1"],
-             overall["IDsw"])
+    if pairs:
+        overall = summary.loc["OVERALL"]
+        log.info("%s: MOTA %.3f IDF1 %.3f IDsw %d", title, overall["MOTA"], overall["IDF1"],
+                 overall["IDsw"])
     return summary
 
 
@@ -199,7 +212,10 @@ def compare_variants(table_paths: list[Path], out_csv: Path, out_md: Path) -> pd
     """Stage mot-comparison: the OVERALL rows of the variants' tables side by side."""
     rows = []
     for path in table_paths:
-        row = pd.read_csv(path, index_col=0).loc["OVERALL"].copy()
+        table = pd.read_csv(path, index_col=0)
+        if "OVERALL" not in table.index:  # no tracked sequence with gt
+            continue
+        row = table.loc["OVERALL"].copy()
         row.name = Path(path).stem.removeprefix("mot_")
         rows.append(row)
     comparison = pd.DataFrame(rows)
@@ -209,3 +225,41 @@ def compare_variants(table_paths: list[Path], out_csv: Path, out_md: Path) -> pd
     write_text_atomic(out_md, to_markdown(comparison, "Tracker variants, all test sequences "
                                           "and detectors", row_label="tracker"))
     return comparison
+
+
+def export_trackeval(tracker_results: Mapping[str, list[Path]], sequence_dirs: list[Path],
+                     out_dir: Path, benchmark: str, split: str = "tracked") -> Path:
+    """Stage trackeval-export: the tracked sequences' gt and every variant's results in
+    TrackEval's layout, so TrackEval's own ``run_mot_challenge.py`` (or its ``Evaluator``)
+    scores the same results and gives the same HOTA:
+
+    ``<out>/gt/mot_challenge/<BENCH>-<split>/<SEQ>/{gt/gt.txt, seqinfo.ini}``,
+    ``<out>/gt/mot_challenge/seqmaps/<BENCH>-<split>.txt`` and
+    ``<out>/trackers/mot_challenge/<BENCH>-<split>/<variant>/data/<SEQ>.txt``.
+    ``tracker_results``: variant -> one results file per sequence folder (in their order);
+    sequences without gt are left out, as the tables leave them out."""
+    import shutil
+
+    from msdoas import mot
+    name = f"{benchmark}-{split}"
+    with atomic_dir(out_dir) as staging:
+        gt_root, scored = staging / "gt" / "mot_challenge" / name, []
+        for folder in sequence_dirs:
+            seq = mot.load_sequence(folder)
+            if not seq.has_gt:
+                continue
+            (gt_root / seq.name / "gt").mkdir(parents=True)
+            shutil.copyfile(seq.gt_path, gt_root / seq.name / "gt" / "gt.txt")
+            shutil.copyfile(seq.path / "seqinfo.ini", gt_root / seq.name / "seqinfo.ini")
+            scored.append(seq.name)
+        staging_seqmaps = staging / "gt" / "mot_challenge" / "seqmaps"
+        staging_seqmaps.mkdir(parents=True)
+        (staging_seqmaps / f"{name}.txt").write_text(
+            "name\n" + "".join(f"{s}\n" for s in scored))
+        for variant, paths in tracker_results.items():
+            data = staging / "trackers" / "mot_challenge" / name / variant / "data"
+            data.mkdir(parents=True)
+            for path, folder in zip(paths, sequence_dirs):
+                if Path(folder).name in scored:
+                    shutil.copyfile(path, data / f"{Path(folder).name}.txt")
+    return Path(out_dir)

@@ -508,3 +508,21 @@ def unique_sequences(sequences: Iterable[Sequence]) -> list[Sequence]:
                                          "give every detector copy of a sequence the same gt")
         chosen.append(members[0])
     return chosen
+
+
+def pack_submission(result_paths: list[Path], out: Path) -> Path:
+    """A MOTChallenge submission: every results file at the zip's root under its sequence
+    folder's name with the detector suffix (``MOT17-01-DPM.txt``), as the server expects."""
+    import zipfile
+
+    from msdoas.atomic import atomic_path
+    names = [Path(p).name for p in result_paths]
+    if len(set(names)) != len(names):
+        raise MotFormatError(Path(out), None, "two results files share a name",
+                             "give each sequence folder once")
+    with atomic_path(out) as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            for path in sorted(result_paths, key=lambda p: Path(p).name):
+                read_results(path)  # a malformed file stops here, naming its line
+                archive.write(path, arcname=Path(path).name)
+    return Path(out)

@@ -8,6 +8,7 @@ rules see the same :class:`SequenceRef` list and the same MOTChallenge paths.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from msdoas import mot
@@ -25,6 +26,7 @@ class SequenceRef:
     base: str  # the sequence without detector, e.g. SYN-03
     detector: str | None
     path: str  # the folder, relative to the working directory or absolute
+    has_gt: bool = True  # a real test sequence (MOT17's, MOT20's) may have no gt
 
     @property
     def gt(self) -> str:
@@ -43,6 +45,11 @@ def is_synthetic(config: dict[str, Any]) -> bool:
     return config["dataset"]["root"] is None
 
 
+def benchmark_name(config: dict[str, Any]) -> str:
+    """The dataset's name in TrackEval's layout: SYN17, or the root folder's name (MOT17)."""
+    return Path(dataset_root(config)).resolve().name if not is_synthetic(config) else "SYN17"
+
+
 def dataset_root(config: dict[str, Any]) -> str:
     return SYNTH_ROOT if is_synthetic(config) else str(config["dataset"]["root"])
 
@@ -59,8 +66,13 @@ def sequences(config: dict[str, Any]) -> list[SequenceRef]:
                             path=f"{SYNTH_ROOT}/{p.split}/{p.name}-{d}")
                 for p in plan_sequences(settings, config["seed"]) for d in settings.detectors]
     found = mot.discover_sequences(config["dataset"]["root"], config["dataset"]["splits"])
-    return [SequenceRef(split=s.split, name=s.name, base=s.base, detector=s.detector,
-                        path=str(s.path)) for s in found]
+    return [_ref(s) for s in found]
+
+
+def _ref(seq: mot.Sequence, split: str | None = None) -> SequenceRef:
+    return SequenceRef(split=seq.split if split is None else split, name=seq.name,
+                       base=seq.base, detector=seq.detector, path=str(seq.path),
+                       has_gt=seq.has_gt)
 
 
 def unique_sequences(config: dict[str, Any]) -> list[SequenceRef]:
@@ -69,8 +81,13 @@ def unique_sequences(config: dict[str, Any]) -> list[SequenceRef]:
         primary = mot.preferred_detector(synth_settings(config).detectors)
         return [ref for ref in sequences(config) if ref.detector == primary]
     found = mot.discover_sequences(config["dataset"]["root"], config["dataset"]["splits"])
-    return [SequenceRef(split=s.split, name=s.name, base=s.base, detector=s.detector,
-                        path=str(s.path)) for s in mot.unique_sequences(found)]
+    return [_ref(s) for s in mot.unique_sequences(found)]
+
+
+def learning_sequences(config: dict[str, Any]) -> list[SequenceRef]:
+    """The unique sequences with gt: what crops, the identity split and everything learnt
+    are made from (a sequence without gt is only tracked)."""
+    return [ref for ref in unique_sequences(config) if ref.has_gt]
 
 
 def synth_job(config: dict[str, Any], base: str) -> str:
@@ -104,9 +121,7 @@ def tracked_sequences(config: dict[str, Any]) -> list[SequenceRef]:
     named in ``tracker.real_sequences`` (scored against their own gt)."""
     refs = [ref for ref in sequences(config) if ref.split in config["tracker"]["splits"]]
     for folder in config["tracker"]["real_sequences"]:
-        seq = mot.load_sequence(folder)
-        refs.append(SequenceRef(split="real", name=seq.name, base=seq.base,
-                                detector=seq.detector, path=str(seq.path)))
+        refs.append(_ref(mot.load_sequence(folder), split="real"))
     names = [ref.name for ref in refs]
     duplicated = sorted({n for n in names if names.count(n) > 1})
     if duplicated:

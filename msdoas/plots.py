@@ -34,11 +34,36 @@ def draw_boxes(image: np.ndarray, rows: list[tuple[int, float, float, float, flo
     return out
 
 
+def _gt_boxes(seq: mot.Sequence):
+    """Per frame: gt boxes labelled with their id (and class where not evaluated)."""
+    gt = seq.read_gt()
+
+    def rows(frame: int):
+        boxes = gt[gt["frame"] == frame]
+        return [(int(i), x, y, w, h, f"{i}" if c else f"{i} c{k}", not c)
+                for i, x, y, w, h, c, k in zip(boxes["id"], boxes["x"], boxes["y"], boxes["w"],
+                                               boxes["h"], boxes["consider"], boxes["class"])]
+    return rows
+
+
+def _det_boxes(seq: mot.Sequence):
+    """Per frame: the detections, labelled with their score, in one colour each."""
+    det = seq.read_det()
+
+    def rows(frame: int):
+        boxes = det[det["frame"] == frame]
+        return [(k + 1, x, y, w, h, f"{s:.2f}", False)
+                for k, (x, y, w, h, s) in enumerate(zip(boxes["x"], boxes["y"], boxes["w"],
+                                                        boxes["h"], boxes["score"]))]
+    return rows
+
+
 def render_preview(sequence_dir: str | Path, out_path: str | Path, frames: int = 4,
                    max_width: int = 1920) -> Path:
-    """A grid of ``frames`` evenly spaced frames with gt boxes (grey: not evaluated)."""
+    """A grid of ``frames`` evenly spaced frames with gt boxes (grey: not evaluated), or,
+    for a sequence without gt (a MOT17 test sequence), its detections with their scores."""
     seq = mot.load_sequence(sequence_dir)
-    gt = seq.read_gt()
+    boxes_of = _gt_boxes(seq) if seq.has_gt else _det_boxes(seq)
     picks = np.unique(np.linspace(1, seq.info.seq_length, frames).round().astype(int))
     tiles = []
     for frame in picks:
@@ -47,12 +72,9 @@ def render_preview(sequence_dir: str | Path, out_path: str | Path, frames: int =
         if image is None:
             raise mot.MotFormatError(path, None, "image missing or unreadable",
                                      "restore the frame image")
-        boxes = gt[gt["frame"] == frame]
-        rows = [(int(i), x, y, w, h, f"{i}" if c else f"{i} c{k}", not c)
-                for i, x, y, w, h, c, k in zip(boxes["id"], boxes["x"], boxes["y"], boxes["w"],
-                                               boxes["h"], boxes["consider"], boxes["class"])]
-        tile = draw_boxes(image, rows)
-        cv2.putText(tile, f"{seq.name} frame {frame}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7,
+        tile = draw_boxes(image, boxes_of(int(frame)))
+        label = f"{seq.name} frame {frame}" + ("" if seq.has_gt else " (detections, no gt)")
+        cv2.putText(tile, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7,
                     (255, 255, 255), 2, cv2.LINE_AA)
         tiles.append(tile)
     columns = 2 if len(tiles) > 1 else 1

@@ -7,7 +7,7 @@ import copy
 import pytest
 import yaml
 
-from msdoas.config import DEFAULT_CONFIG, load_config, validate_config
+from msdoas.config import DEFAULT_CONFIG, load_config, load_schema, validate_config
 from msdoas.errors import ConfigError
 
 
@@ -33,7 +33,7 @@ def test_default_config_is_valid_and_documented_in_the_schema(config):
 @pytest.mark.parametrize("edit, message", [
     (lambda c: c.update(sed=1), "config key 'sed' is unknown"),
     (lambda c: c["synth"].update(frame=[1, 2]), "config key 'synth.frame' is unknown"),
-    (lambda c: c["synth"].update(train_sequences="7"), "'synth.train_sequences': '7' is not of type 'integer'"),
+    (lambda c: c["synth"].update(train_sequences="seven"), "'synth.train_sequences': 'seven' is not of type 'integer'"),
     (lambda c: c["synth"].update(lookalike_fraction=1.5), "range [0, 1]"),
     (lambda c: c["synth"].update(frames=[1, 10]), "'synth.frames[0]'"),
     (lambda c: c["synth"].update(frames=[300, 200]), "has min > max"),
@@ -71,3 +71,33 @@ def test_load_config_reports_bad_files(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "missing.yaml")
     assert yaml.safe_load(DEFAULT_CONFIG.read_text())["seed"] == 17
+
+
+def test_strings_from_the_command_line_are_parsed_as_the_schema_types():
+    """``snakemake --config tracker='{appearance_weight: 0.5}'`` hands nested values over
+    as strings; they are parsed where the schema wants a number or a boolean."""
+    from msdoas.config import coerce_strings
+    config = load_config()
+    config["tracker"].update(appearance_weight="0.5", max_age="12", gating="false",
+                             bf16="auto")
+    config["head"]["bf16"] = "true"
+    config["embedding"]["compile"] = "false"
+    config["dataset"]["root"] = "/data/MOT17"  # a string the schema allows stays one
+    validate_config(config)
+    assert config["tracker"]["appearance_weight"] == 0.5
+    assert config["tracker"]["max_age"] == 12 and isinstance(config["tracker"]["max_age"], int)
+    assert config["tracker"]["gating"] is False and config["tracker"]["bf16"] == "auto"
+    assert config["head"]["bf16"] is True and config["embedding"]["compile"] is False
+    assert config["dataset"]["root"] == "/data/MOT17"
+    # per_set overrides (pattern properties) and list items are parsed too.
+    per_set = coerce_strings({"per_set": {"TR3": {"lr": "0.1"}}, "hidden": "64"},
+                             load_schema()["properties"]["head"])
+    assert per_set == {"per_set": {"TR3": {"lr": 0.1}}, "hidden": 64}
+    sizes = coerce_strings(["200", "300"], load_schema()["properties"]["synth"]["properties"]
+                           ["frames"])
+    assert sizes == [200, 300]
+    # What does not parse still fails, naming the key.
+    bad = load_config()
+    bad["tracker"]["appearance_weight"] = "high"
+    with pytest.raises(ConfigError, match="'tracker.appearance_weight': 'high' is not of type"):
+        validate_config(bad)

@@ -29,15 +29,21 @@ def test_roc_files_are_named_model_underscore_test_set(tmp_path):
     pd.testing.assert_frame_equal(rocs[("TR2", "TS2")], pd.read_csv(paths[2]))
 
 
+def _write_random_roc(rng: np.random.Generator, path, n: int, separation: float):
+    """Scores that separate balanced labels by ``separation``; their ROC table to ``path``."""
+    labels = rng.random(n) < 0.5
+    scores = np.round(np.clip(labels * separation + rng.random(n) * (1 - separation), 0, 1), 3)
+    roc_table(scores, labels).to_csv(path, index=False)
+    return scores, labels
+
+
 def test_write_tables_gives_the_best_f1_and_accuracy_of_each_model_and_test_set(tmp_path):
     rng = np.random.default_rng(2)
     paths, best, grid_inputs = [], {}, {}
     for model in ("TR1", "TR2", SINGLE_SHOT, "concat-TR5"):
         for test in ("TS1", "TS2"):
-            labels = rng.random(120) < 0.5
-            scores = np.round(np.clip(labels * 0.4 + rng.random(120) * 0.6, 0, 1), 3)
             path = tmp_path / f"{model}_{test}.csv"
-            roc_table(scores, labels).to_csv(path, index=False)
+            scores, labels = _write_random_roc(rng, path, 120, 0.4)
             paths.append(path)
             best[(model, test)] = max_accuracy(scores, labels)
             grid_inputs[(model, test)] = (scores, labels)
@@ -105,10 +111,8 @@ def test_seed_spread_gives_mean_and_sd_over_seeds(tmp_path):
     paths, accuracy = [], {}
     for seed in (1, 2, 3):
         for test in ("TS4", "TS5"):
-            labels = rng.random(200) < 0.5
-            scores = np.round(np.clip(labels * 0.5 + rng.random(200) * 0.5, 0, 1), 3)
             path = tmp_path / f"TR4-seed{seed}_{test}.csv"
-            roc_table(scores, labels).to_csv(path, index=False)
+            scores, labels = _write_random_roc(rng, path, 200, 0.5)
             paths.append(path)
             accuracy.setdefault(test, []).append(100 * max_accuracy(scores, labels)[0])
     spread = evaluation.seed_spread(paths, tmp_path / "s.csv", tmp_path / "s.md")

@@ -7,6 +7,7 @@ import os
 
 import motmetrics
 import pandas as pd
+import numpy as np
 import pytest
 
 from msdoas import metrics, mot
@@ -31,10 +32,24 @@ def test_motmetrics_tud_campus_published_values():
     row = metrics.mot_summary({"TUD-Campus": (gt, results)}).loc["TUD-Campus"]
     assert row["MOTA"] == pytest.approx(0.526462, abs=1e-5)
     assert row["IDF1"] == pytest.approx(0.557659, abs=1e-5)
-    assert row["P"] == pytest.approx(0.941441, abs=1e-5)
-    assert row["R"] == pytest.approx(0.582173, abs=1e-5)
+    assert row["DetPr"] == pytest.approx(0.941441, abs=1e-5)  # detection precision
+    assert row["DetRe"] == pytest.approx(0.582173, abs=1e-5)  # and recall
     assert (row["FP"], row["FN"], row["IDsw"], row["GT"]) == (13, 150, 7, 8)
     assert row["MT"] == pytest.approx(1 / 8) and row["ML"] == pytest.approx(1 / 8)
+    # The paper's P/R are identity precision and recall: IDF1 is their harmonic mean.
+    assert row["IDF1"] == pytest.approx(2 * row["IDP"] * row["IDR"] / (row["IDP"] + row["IDR"]))
+    assert row["IDP"] != pytest.approx(row["DetPr"]) and 0 < row["IDR"] < row["DetRe"]
+
+
+def test_motmetrics_agrees_on_the_detection_counts():
+    """py-motmetrics (the cross-check) finds the same FP and FN on the same boxes."""
+    gt, results = mot.read_gt(TUD_GT), mot.read_results(TUD_TEST)
+    summary = metrics.mot_summary({"s": (gt, results)}).loc["s"]
+    acc = metrics.accumulate(*metrics.preprocess(gt, results))
+    counts = motmetrics.metrics.create().compute(
+        acc, metrics=["num_false_positives", "num_misses"], name="s").loc["s"]
+    assert (counts["num_false_positives"], counts["num_misses"]) == (summary["FP"],
+                                                                     summary["FN"])
 
 
 def test_global_values_accumulate_counts():
@@ -128,3 +143,74 @@ def test_score_tracking_and_compare_variants_write_their_tables(tmp_path):
     with pytest.raises(ValueError, match="one --sequence-dirs entry per results file"):
         metrics.score_tracking([results, perfect], [folder], tmp_path / "x.csv",
                                tmp_path / "x.md", "x")
+
+
+def _trackeval_run(export, benchmark: str, tracker: str) -> dict:
+    """TrackEval's own evaluator (datasets, preprocessing, metrics) on an export folder."""
+    import contextlib
+    import io
+    with contextlib.redirect_stdout(io.StringIO()):
+        import trackeval
+        evaluator = trackeval.Evaluator({"USE_PARALLEL": False, "PRINT_RESULTS": False,
+                                         "PRINT_CONFIG": False, "TIME_PROGRESS": False,
+                                         "OUTPUT_SUMMARY": False, "OUTPUT_DETAILED": False,
+                                         "PLOT_CURVES": False, "DISPLAY_LESS_PROGRESS": True})
+        dataset = trackeval.datasets.MotChallenge2DBox({
+            "GT_FOLDER": str(export / "gt" / "mot_challenge"),
+            "TRACKERS_FOLDER": str(export / "trackers" / "mot_challenge"),
+            "BENCHMARK": benchmark, "SPLIT_TO_EVAL": "tracked", "TRACKERS_TO_EVAL": [tracker],
+            "PRINT_CONFIG": False, "SKIP_SPLIT_FOL": False})
+        metric_list = [trackeval.metrics.HOTA({"PRINT_CONFIG": False}),
+                       trackeval.metrics.CLEAR({"PRINT_CONFIG": False}),
+                       trackeval.metrics.Identity({"PRINT_CONFIG": False})]
+        output, _ = evaluator.evaluate([dataset], metric_list)
+    return output["MotChallenge2DBox"][tracker]
+
+
+def test_our_numbers_are_trackevals_on_the_shared_tud_sequences(real_root, tmp_path):
+    """Tracked by our motion tracker, exported in TrackEval's layout and scored by TrackEval's
+    own evaluator, TUD-Campus and TUD-Stadtmitte give the numbers of our tables (per
+    sequence and combined, HOTA to 0.01 points and every count exactly)."""
+    from msdoas.tracking import Tracker, TrackerSettings
+    from msdoas.tracking.run import track_detections
+    folders = [real_root / "TUD-Campus", real_root / "TUD-Stadtmitte"]
+    pairs, paths = {}, []
+    for folder in folders:
+        seq = mot.load_sequence(folder)
+        tracker = Tracker(TrackerSettings(high_score=0.5, low_score=0.1), "motion")
+        results = track_detections(tracker, seq.read_det(), None, seq.info.seq_length)
+        paths.append(tmp_path / f"{seq.name}.txt")
+        mot.write_results(paths[-1], results)
+        pairs[seq.name] = (seq.read_gt(), mot.read_results(paths[-1], seq.info.seq_length))
+    ours = metrics.mot_summary(pairs)
+    export = metrics.export_trackeval({"motion": paths}, folders, tmp_path / "export", "MOT15")
+    assert (export / "gt" / "mot_challenge" / "seqmaps" / "MOT15-tracked.txt").read_text() \
+        == "name\nTUD-Campus\nTUD-Stadtmitte\n"
+    theirs = _trackeval_run(export, "MOT15", "motion")
+    for name, row in (("TUD-Campus", "TUD-Campus"), ("TUD-Stadtmitte", "TUD-Stadtmitte"),
+                      ("COMBINED_SEQ", "OVERALL")):
+        got, want = ours.loc[row], theirs[name]["pedestrian"]
+        assert 100 * got["HOTA"] == pytest.approx(100 * np.mean(want["HOTA"]["HOTA"]), abs=0.01)
+        assert got["MOTA"] == pytest.approx(want["CLEAR"]["MOTA"], abs=1e-9)
+        assert (got["IDsw"], got["FP"], got["FN"]) == (want["CLEAR"]["IDSW"],
+                                                       want["CLEAR"]["CLR_FP"],
+                                                       want["CLEAR"]["CLR_FN"])
+        for field in ("IDF1", "IDP", "IDR"):
+            assert got[field] == pytest.approx(want["Identity"][field], abs=1e-9)
+
+
+def test_tracking_without_any_gt_gives_empty_tables(real_root, tmp_path):
+    """Tracked sequences without gt (a MOT17 test split) are left out of the scores; with
+    none scored the tables are empty, not an error."""
+    import shutil
+    folder = tmp_path / "MOT17-02-FRCNN"
+    shutil.copytree(real_root / "MOT17-02-FRCNN-mini", folder)
+    shutil.rmtree(folder / "gt")
+    results = tmp_path / "r.txt"
+    results.write_text("1,1,10,10,20,40,1\n")
+    table = metrics.score_tracking([results], [folder], tmp_path / "t.csv", tmp_path / "t.md",
+                                   "Tracker x")
+    assert table.empty and list(table.columns) == metrics.COLUMNS
+    comparison = metrics.compare_variants([tmp_path / "t.csv"], tmp_path / "c.csv",
+                                          tmp_path / "c.md")
+    assert comparison.empty and (tmp_path / "c.md").is_file()

@@ -256,3 +256,20 @@ def test_real_gt_round_trips_through_the_writer(real_root, tmp_path):
     key = ["id", "frame"]
     pd.testing.assert_frame_equal(back, gt.sort_values(key).reset_index(drop=True),
                                   check_exact=False, atol=0.005)
+
+
+def test_a_submission_holds_each_results_file_at_its_root(tmp_path):
+    import zipfile
+    paths = []
+    for name in ("MOT17-01-DPM", "MOT17-01-FRCNN"):
+        paths.append(tmp_path / "tracking" / f"{name}.txt")
+        paths[-1].parent.mkdir(exist_ok=True)
+        paths[-1].write_text("1,1,10.0,20.0,30.0,60.0,1,-1,-1,-1\n")
+    out = mot.pack_submission(paths, tmp_path / "submission" / "msdoas.zip")
+    with zipfile.ZipFile(out) as archive:
+        assert archive.namelist() == ["MOT17-01-DPM.txt", "MOT17-01-FRCNN.txt"]
+        assert archive.read("MOT17-01-DPM.txt") == paths[0].read_bytes()
+    paths[1].write_text("1,1,10.0,20.0\n")  # malformed: stops, naming the file
+    with pytest.raises(MotFormatError, match="MOT17-01-FRCNN.txt"):
+        mot.pack_submission(paths, tmp_path / "bad.zip")
+    assert not (tmp_path / "bad.zip").exists()

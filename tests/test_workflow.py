@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
-from conftest import PROJECT, SMALL_CONFIG, run_snakemake
+from conftest import PROJECT, REAL_DATA, SMALL_CONFIG, run_snakemake
 
 
 snakemake = run_snakemake
@@ -151,6 +151,12 @@ def test_small_run_then_incremental_rebuilds(small_run):
     # rerun the overlay alone.
     assert dry_run_with("tracker", "overlay_frames", 10) == {"tracking_overlay": 1,
                                                              "benchmark_table": 1, "all": 1}
+    # A real sequence added to tracker.real_sequences adds its own jobs (its detection
+    # features, three variants) and reruns the metric tables, nothing else.
+    if (REAL_DATA / "TUD-Campus" / "seqinfo.ini").is_file():
+        assert dry_run_with("tracker", "real_sequences", [str(REAL_DATA / "TUD-Campus")]) == {
+            "embed_detections": 1, "track": 3, "mot_metrics": 3, "mot_comparison": 1,
+            "benchmark_table": 1, "all": 1}
     # A detector's score thresholds rerun only that detector's copies (three variants).
     scores = yaml.safe_load(SMALL_CONFIG.read_text())["tracker"]["detector_scores"]
     assert dry_run_with("tracker", "detector_scores", {**scores, "DPM": [-0.5, 0.3]}) == {
@@ -191,3 +197,69 @@ def test_small_run_then_incremental_rebuilds(small_run):
     seeded = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG),
                        "--config", "seed=4")
     assert job_counts(seeded.stdout)["synth_sequence"] == 3
+
+
+def test_nested_command_line_overrides_reach_the_jobs(tmp_path):
+    """``--config tracker='{appearance_weight: 0.5}'`` (Snakemake hands the nested value over
+    as the string '0.5') is parsed as the schema's number and reaches the track jobs."""
+    target = "results/tracking/msdoas/SYN-08-FRCNN.txt"
+    out = snakemake(tmp_path, "-n", "-p", target, "--config",
+                    "tracker={appearance_weight: 0.5, gating: false}")
+    assert '"appearance_weight": 0.5' in out.stdout and '"gating": false' in out.stdout
+    quoted = snakemake(tmp_path, "-n", "-p", target, "--config",
+                       'tracker={"max_age": "12"}')
+    assert '"max_age": 12' in quoted.stdout
+
+
+def test_paths_with_spaces_and_quotes_run(tmp_path, real_root):
+    """Every path a rule passes is quoted: a dataset root and a tracked sequence folder whose
+    names have a space and a quote, from a checkout whose path has a space."""
+    project = tmp_path / "check out"
+    project.mkdir()
+    for part in ("Snakefile", "config.yaml"):
+        shutil.copy(PROJECT / part, project / part)
+    for part in ("workflow", "msdoas"):
+        shutil.copytree(PROJECT / part, project / part,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    root = tmp_path / "my data's"
+    for name in ("TUD-Campus", "TUD-Stadtmitte"):
+        shutil.copytree(real_root / name, root / "train" / name)
+    config = tmp_path / "spaces.yaml"
+    config.write_text(yaml.safe_dump({
+        "dataset": {"root": str(root), "splits": ["train"]},
+        "preview": {"sequences": 1, "frames": 2},
+        "tracker": {"splits": ["test"], "variants": ["motion"],
+                    "real_sequences": [str(root / "train" / "TUD-Campus")]}}))
+    workdir = tmp_path / "work dir"
+    workdir.mkdir()
+    targets = ["results/preview/TUD-Campus.jpg", "results/crops/TUD-Stadtmitte.parquet",
+               "results/splits/identities.parquet", "results/tables/mot_motion.csv"]
+    run_snakemake(workdir, *targets, "--configfile", str(config),
+                  snakefile=project / "Snakefile")
+    for target in targets:
+        assert (workdir / target).stat().st_size > 0, target
+    table = pd.read_csv(workdir / "results" / "tables" / "mot_motion.csv", index_col=0)
+    assert "TUD-Campus" in table.index and table.loc["OVERALL", "MOTA"] > 0.3
+
+
+def test_a_downloaded_layout_with_test_sequences_without_gt_runs(tmp_path, real_root):
+    """MOT17 as downloaded: test/ sequences have no gt. Nothing requires a gt file a
+    sequence does not have: such a sequence is previewed (its detections) and tracked,
+    while crops, the split and everything learnt come from the sequences with gt."""
+    root = tmp_path / "MOT17"
+    for name in ("TUD-Campus", "TUD-Stadtmitte"):
+        shutil.copytree(real_root / name, root / "train" / name)
+    shutil.copytree(real_root / "MOT17-02-FRCNN-mini", root / "test" / "MOT17-02-FRCNN")
+    shutil.rmtree(root / "test" / "MOT17-02-FRCNN" / "gt")
+    config = tmp_path / "downloaded.yaml"
+    config.write_text(yaml.safe_dump({"dataset": {"root": str(root)},
+                                      "preview": {"sequences": 3, "frames": 2}}))
+    out = snakemake(tmp_path, "-n", "all", "--configfile", str(config))
+    counts = job_counts(out.stdout)
+    assert counts["crops"] == 2 and counts["embed_features"] == 2  # the sequences with gt
+    assert counts["preview"] == 3 and counts["track"] == 3  # MOT17-02: three variants
+    assert "results/crops/MOT17-02.parquet" not in out.stdout
+    assert counts["submission"] == 3  # one zip per variant, of the sequences without gt
+    preview = "results/preview/MOT17-02-FRCNN.jpg"
+    snakemake(tmp_path, preview, "--configfile", str(config))
+    assert (tmp_path / preview).stat().st_size > 10_000

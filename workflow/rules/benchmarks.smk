@@ -30,5 +30,5 @@ rule benchmark_table:
     log:
         "results/logs/benchmarks.log",
     shell:
-        "python -m msdoas benchmark-table --dir results/benchmarks --out-csv {output.csv}"
-        " --out-md {output.md} 2> {log}"
+        "python -m msdoas benchmark-table --dir results/benchmarks --out-csv {output.csv:q}"
+        " --out-md {output.md:q} 2> {log:q}"

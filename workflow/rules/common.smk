@@ -6,7 +6,8 @@ from msdoas.settings import settings_json
 SEQUENCES = pipeline.sequences(config)
 UNIQUE_SEQUENCES = pipeline.unique_sequences(config)
 SEQUENCE_BY_NAME = {ref.name: ref for ref in SEQUENCES}
-UNIQUE_BY_BASE = pipeline.by_base(UNIQUE_SEQUENCES)
+LEARNING_SEQUENCES = pipeline.learning_sequences(config)  # unique, with gt
+UNIQUE_BY_BASE = pipeline.by_base(LEARNING_SEQUENCES)
 CROPS = expand("results/crops/{seq}.parquet", seq=list(UNIQUE_BY_BASE))
 FEATURES = expand("results/features/{seq}.parquet", seq=list(UNIQUE_BY_BASE))
 SYNTHETIC = pipeline.is_synthetic(config)

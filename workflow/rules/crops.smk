@@ -22,8 +22,8 @@ rule crops:
     log:
         "results/logs/crops/{seq}.log",
     shell:
-        "python -m msdoas crops --threads {threads} --sequence-dir {params.sequence_dir} --out {output}"
-        " --settings {params.settings:q} 2> {log}"
+        "python -m msdoas crops --threads {threads} --sequence-dir {params.sequence_dir:q} --out {output:q}"
+        " --settings {params.settings:q} 2> {log:q}"
 
 
 rule identity_split:
@@ -34,7 +34,7 @@ rule identity_split:
         "results/splits/identities.parquet",
     params:
         code=code_version("split"),
-        folders=" ".join(ref.split or "train" for ref in UNIQUE_SEQUENCES),
+        folders=[ref.split or "train" for ref in LEARNING_SEQUENCES],
         settings=settings_json(config, "split"),
     threads: 1
     resources:
@@ -45,5 +45,5 @@ rule identity_split:
     log:
         "results/logs/split/identities.log",
     shell:
-        "python -m msdoas split --crops {input} --folders {params.folders}"
-        " --settings {params.settings:q} --out {output} 2> {log}"
+        "python -m msdoas split --crops {input:q} --folders {params.folders:q}"
+        " --settings {params.settings:q} --out {output:q} 2> {log:q}"

@@ -23,7 +23,7 @@ if SYNTHETIC:
         log:
             "results/logs/synth/{split}-{base}.log",
         shell:
-            "python -m msdoas synth --threads {threads} --root {params.root} --job {params.job:q} 2> {log}"
+            "python -m msdoas synth --threads {threads} --root {params.root:q} --job {params.job:q} 2> {log:q}"
 
 
 rule dataset:
@@ -34,11 +34,17 @@ rule dataset:
         [ref.det for ref in SEQUENCES if SYNTHETIC or os.path.exists(ref.det)],
 
 
+def preview_inputs(wildcards):
+    """The sequence's gt, or its detections where it has none (a MOT17 test sequence)."""
+    ref = SEQUENCE_BY_NAME[wildcards.seq]
+    return {"seqinfo": ref.seqinfo, "boxes": ref.gt if ref.has_gt else ref.det}
+
+
 rule preview:
-    """A sheet of frames with gt boxes and identities, for a person to look at the data."""
+    """A sheet of frames with gt boxes and identities (or, without gt, the detections and
+    their scores), for a person to look at the data."""
     input:
-        seqinfo=lambda w: SEQUENCE_BY_NAME[w.seq].seqinfo,
-        gt=lambda w: SEQUENCE_BY_NAME[w.seq].gt,
+        unpack(preview_inputs),
     output:
         "results/preview/{seq}.jpg",
     params:
@@ -54,5 +60,5 @@ rule preview:
     log:
         "results/logs/preview/{seq}.log",
     shell:
-        "python -m msdoas preview --sequence-dir {params.sequence_dir} --out {output}"
-        " --settings {params.settings:q} 2> {log}"
+        "python -m msdoas preview --sequence-dir {params.sequence_dir:q} --out {output:q}"
+        " --settings {params.settings:q} 2> {log:q}"

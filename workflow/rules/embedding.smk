@@ -24,9 +24,9 @@ rule train_embedding:
     log:
         "results/logs/embedding/train.log",
     shell:
-        "python -m msdoas train-embedding --threads {threads} --crops {input.crops} --split {input.split}"
+        "python -m msdoas train-embedding --threads {threads} --crops {input.crops:q} --split {input.split:q}"
         " --settings {params.settings:q} --seed {params.seed} --device {params.device}"
-        " --out-model {output.model} --out-history {output.history} 2> {log}"
+        " --out-model {output.model:q} --out-history {output.history:q} 2> {log:q}"
 
 
 rule embed_features:
@@ -50,6 +50,6 @@ rule embed_features:
     log:
         "results/logs/features/{seq}.log",
     shell:
-        "python -m msdoas embed --threads {threads} --model {input.model} --crops {input.crops}"
-        " --split {input.split} --settings {params.settings:q} --device {params.device}"
-        " --out {output} 2> {log}"
+        "python -m msdoas embed --threads {threads} --model {input.model:q} --crops {input.crops:q}"
+        " --split {input.split:q} --settings {params.settings:q} --device {params.device}"
+        " --out {output:q} 2> {log:q}"

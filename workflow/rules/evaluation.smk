@@ -34,8 +34,8 @@ rule evaluate_head:
     log:
         "results/logs/roc/{head}_TS{j}.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model {input.model} --tracklets {input.tracklets}"
-        " --features {input.features} --out {output} 2> {log}"
+        "python -m msdoas evaluate --threads {threads} --model {input.model:q} --tracklets {input.tracklets:q}"
+        " --features {input.features:q} --out {output:q} 2> {log:q}"
 
 
 rule evaluate_single_shot:
@@ -56,8 +56,8 @@ rule evaluate_single_shot:
     log:
         "results/logs/roc/ssdoas_TS{j}.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model ssdoas --tracklets {input.tracklets}"
-        " --features {input.features} --out {output} 2> {log}"
+        "python -m msdoas evaluate --threads {threads} --model ssdoas --tracklets {input.tracklets:q}"
+        " --features {input.features:q} --out {output:q} 2> {log:q}"
 
 
 rule tables:
@@ -84,7 +84,7 @@ rule tables:
     log:
         "results/logs/tables/matrix.log",
     shell:
-        "python -m msdoas tables --rocs {input} --out-dir results/tables 2> {log}"
+        "python -m msdoas tables --rocs {input:q} --out-dir results/tables 2> {log:q}"
 
 
 rule roc_figures:
@@ -104,4 +104,4 @@ rule roc_figures:
     log:
         "results/logs/figures/roc.log",
     shell:
-        "python -m msdoas roc-figures --rocs {input} --out-dir results/figures 2> {log}"
+        "python -m msdoas roc-figures --rocs {input:q} --out-dir results/figures 2> {log:q}"

@@ -33,9 +33,9 @@ rule train_head:
     log:
         "results/logs/heads/TR{i}.log",
     shell:
-        "python -m msdoas train-head --threads {threads} --train {input.train} --val {input.val}"
-        " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
-        " --out-model {output.model} --out-history {output.history} 2> {log}"
+        "python -m msdoas train-head --threads {threads} --train {input.train:q} --val {input.val:q}"
+        " --features {input.features:q} --settings {params.settings:q} --seed {params.seed}"
+        " --out-model {output.model:q} --out-history {output.history:q} 2> {log:q}"
 
 
 rule train_reference_head:
@@ -64,9 +64,9 @@ rule train_reference_head:
     log:
         "results/logs/heads/{reference}-TR{i}.log",
     shell:
-        "python -m msdoas train-head --threads {threads} --train {input.train} --val {input.val}"
-        " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
-        " --out-model {output.model} --out-history {output.history} 2> {log}"
+        "python -m msdoas train-head --threads {threads} --train {input.train:q} --val {input.val:q}"
+        " --features {input.features:q} --settings {params.settings:q} --seed {params.seed}"
+        " --out-model {output.model:q} --out-history {output.history:q} 2> {log:q}"
 
 
 # The seed spread (not part of all): `snakemake --cores 2 seed_spread` trains TR4 and TR5
@@ -100,9 +100,9 @@ rule train_head_seed:
     log:
         "results/logs/seeds/TR{i}-seed{s}.log",
     shell:
-        "python -m msdoas train-head --threads {threads} --train {input.train} --val {input.val}"
-        " --features {input.features} --settings {params.settings:q} --seed {params.seed}"
-        " --out-model {output.model} --out-history {output.history} 2> {log}"
+        "python -m msdoas train-head --threads {threads} --train {input.train:q} --val {input.val:q}"
+        " --features {input.features:q} --settings {params.settings:q} --seed {params.seed}"
+        " --out-model {output.model:q} --out-history {output.history:q} 2> {log:q}"
 
 
 rule evaluate_head_seed:
@@ -125,8 +125,8 @@ rule evaluate_head_seed:
     log:
         "results/logs/seeds/roc_TR{i}-seed{s}_TS{j}.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model {input.model} --tracklets {input.tracklets}"
-        " --features {input.features} --out {output} 2> {log}"
+        "python -m msdoas evaluate --threads {threads} --model {input.model:q} --tracklets {input.tracklets:q}"
+        " --features {input.features:q} --out {output:q} 2> {log:q}"
 
 
 rule seed_spread:
@@ -148,5 +148,5 @@ rule seed_spread:
     log:
         "results/logs/seeds/spread.log",
     shell:
-        "python -m msdoas seed-spread --rocs {input} --out-csv {output.csv} --out-md {output.md}"
-        " 2> {log}"
+        "python -m msdoas seed-spread --rocs {input:q} --out-csv {output.csv:q} --out-md {output.md:q}"
+        " 2> {log:q}"

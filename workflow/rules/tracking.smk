@@ -4,6 +4,7 @@
 # video of one tracked sequence.
 
 import re
+import shlex
 
 from msdoas.mot import preferred_detector
 
@@ -14,10 +15,14 @@ TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
 OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
 OVERLAY_SEQUENCE = next((n for n, r in TRACKED.items() if r.detector == OVERLAY_DETECTOR), None)
 MOT_TABLES = expand("results/tables/mot_{variant}.csv", variant=VARIANTS)
+# A MOTChallenge submission of every tracked test-folder sequence without gt (each detector
+# copy), per variant: results/submission/<variant>.zip.
+SUBMITTED = [name for name, ref in TRACKED.items() if ref.split == "test" and not ref.has_gt]
+SUBMISSIONS = expand("results/submission/{variant}.zip", variant=VARIANTS) if SUBMITTED else []
 TRACKING_TARGETS = []
 if TRACKED:
-    TRACKING_TARGETS = ["results/tables/mot_comparison.csv",
-                        f"results/figures/tracking_{OVERLAY_SEQUENCE}.mp4"]
+    TRACKING_TARGETS = ["results/tables/mot_comparison.csv", "results/trackeval",
+                        f"results/figures/tracking_{OVERLAY_SEQUENCE}.mp4", *SUBMISSIONS]
 
 
 wildcard_constraints:
@@ -37,9 +42,9 @@ def tracking_inputs(wildcards):
 def tracking_options(wildcards, input):
     options = []
     if "detections" in input.keys():
-        options.append(f"--detections {input.detections}/{wildcards.seq}.parquet")
+        options.append(f"--detections {shlex.quote(f'{input.detections}/{wildcards.seq}.parquet')}")
     if "head" in input.keys():
-        options.append(f"--head {input.head}")
+        options.append(f"--head {shlex.quote(str(input.head))}")
     return " ".join(options)
 
 
@@ -53,9 +58,9 @@ rule embed_detections:
         directory("results/detections/{tracked_base}"),
     params:
         code=code_version("embed-detections"),
-        dirs=lambda w: " ".join(ref.path for ref in TRACKED_BY_BASE[w.tracked_base]),
-        out=lambda w, output: " ".join(f"{output[0]}/{ref.name}.parquet"
-                                       for ref in TRACKED_BY_BASE[w.tracked_base]),
+        dirs=lambda w: [ref.path for ref in TRACKED_BY_BASE[w.tracked_base]],
+        out=lambda w, output: [f"{output[0]}/{ref.name}.parquet"
+                               for ref in TRACKED_BY_BASE[w.tracked_base]],
         settings=settings_json(config, "embed-detections"),
         device=config["device"],
     threads: 1
@@ -68,9 +73,9 @@ rule embed_detections:
     log:
         "results/logs/detections/{tracked_base}.log",
     shell:
-        "python -m msdoas embed-detections --threads {threads} --model {input.model} --sequence-dirs {params.dirs}"
-        " --settings {params.settings:q} --device {params.device} --out {params.out}"
-        " 2> {log}"
+        "python -m msdoas embed-detections --threads {threads} --model {input.model:q} --sequence-dirs {params.dirs:q}"
+        " --settings {params.settings:q} --device {params.device} --out {params.out:q}"
+        " 2> {log:q}"
 
 
 rule track:
@@ -96,8 +101,8 @@ rule track:
         "results/logs/tracking/{variant}/{seq}.log",
     shell:
         "python -m msdoas track --threads {threads} --variant {wildcards.variant} --sequence-dir"
-        " {params.sequence_dir} {params.options} --settings {params.settings:q}"
-        " --out {output} 2> {log}"
+        " {params.sequence_dir:q} {params.options} --settings {params.settings:q}"
+        " --out {output:q} 2> {log:q}"
 
 
 rule mot_metrics:
@@ -111,7 +116,7 @@ rule mot_metrics:
         md="results/tables/mot_{variant}.md",
     params:
         code=code_version("mot-metrics"),
-        dirs=" ".join(ref.path for ref in TRACKED.values()),
+        dirs=[ref.path for ref in TRACKED.values()],
     threads: 1
     resources:
         mem_mb=2000,
@@ -121,9 +126,55 @@ rule mot_metrics:
     log:
         "results/logs/tracking/metrics_{variant}.log",
     shell:
-        "python -m msdoas mot-metrics --threads {threads} --results {input.results} --sequence-dirs {params.dirs}"
-        " --title 'Tracker {wildcards.variant}' --out-csv {output.csv} --out-md {output.md}"
-        " 2> {log}"
+        "python -m msdoas mot-metrics --threads {threads} --results {input.results:q} --sequence-dirs {params.dirs:q}"
+        " --title 'Tracker {wildcards.variant}' --out-csv {output.csv:q} --out-md {output.md:q}"
+        " 2> {log:q}"
+
+
+rule trackeval_export:
+    """The tracked sequences' gt and every variant's results in TrackEval's layout, to
+    rerun TrackEval's own script on them (README: Tracking)."""
+    input:
+        results=[f"results/tracking/{v}/{name}.txt" for v in VARIANTS for name in TRACKED],
+        gt=[ref.gt for ref in TRACKED.values() if os.path.exists(ref.gt) or SYNTHETIC],
+    output:
+        directory("results/trackeval"),
+    params:
+        code=code_version("trackeval-export"),
+        variants=VARIANTS,
+        dirs=[ref.path for ref in TRACKED.values()],
+        benchmark=pipeline.benchmark_name(config),
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
+    benchmark:
+        "results/benchmarks/trackeval_export/export.tsv"
+    log:
+        "results/logs/tracking/trackeval_export.log",
+    shell:
+        "python -m msdoas trackeval-export --results {input.results:q} --variants"
+        " {params.variants} --sequence-dirs {params.dirs:q} --benchmark {params.benchmark:q}"
+        " --out {output:q} 2> {log:q}"
+
+
+rule submission:
+    input:
+        lambda w: [f"results/tracking/{w.variant}/{name}.txt" for name in SUBMITTED],
+    output:
+        "results/submission/{variant}.zip",
+    params:
+        code=code_version("submission"),
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
+    benchmark:
+        "results/benchmarks/submission/{variant}.tsv"
+    log:
+        "results/logs/tracking/submission_{variant}.log",
+    shell:
+        "python -m msdoas submission --results {input:q} --out {output:q} 2> {log:q}"
 
 
 rule mot_comparison:
@@ -144,8 +195,8 @@ rule mot_comparison:
     log:
         "results/logs/tracking/comparison.log",
     shell:
-        "python -m msdoas mot-comparison --tables {input} --out-csv {output.csv}"
-        " --out-md {output.md} 2> {log}"
+        "python -m msdoas mot-comparison --tables {input:q} --out-csv {output.csv:q}"
+        " --out-md {output.md:q} 2> {log:q}"
 
 
 if TRACKED:
@@ -171,5 +222,5 @@ if TRACKED:
         log:
             "results/logs/tracking/overlay.log",
         shell:
-            "python -m msdoas overlay --sequence-dir {params.sequence_dir} --results"
-            " {input.results} --settings {params.settings} --out {output} 2> {log}"
+            "python -m msdoas overlay --sequence-dir {params.sequence_dir:q} --results"
+            " {input.results:q} --settings {params.settings:q} --out {output:q} 2> {log:q}"

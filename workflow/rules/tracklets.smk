@@ -28,9 +28,9 @@ rule tracklets:
     log:
         "results/logs/tracklets/{tset}.log",
     shell:
-        "python -m msdoas tracklets --threads {threads} --set {wildcards.tset} --crops {input.crops}"
-        " --split {input.split} --settings {params.settings:q} --seed {params.seed}"
-        " --out {output} 2> {log}"
+        "python -m msdoas tracklets --threads {threads} --set {wildcards.tset} --crops {input.crops:q}"
+        " --split {input.split:q} --settings {params.settings:q} --seed {params.seed}"
+        " --out {output:q} 2> {log:q}"
 
 
 rule tracklet_summary:
@@ -50,5 +50,5 @@ rule tracklet_summary:
     log:
         "results/logs/tracklets/summary.log",
     shell:
-        "python -m msdoas tracklet-summary --sets {input} --settings {params.settings:q}"
-        " --out {output} 2> {log}"
+        "python -m msdoas tracklet-summary --sets {input:q} --settings {params.settings:q}"
+        " --out {output:q} 2> {log:q}"
