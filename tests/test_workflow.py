@@ -35,7 +35,7 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
                       "tracklet_summary": 1, "train_head": 5, "train_reference_head": 2,
                       "evaluate_head": 35, "evaluate_single_shot": 5, "tables": 1,
                       "roc_figures": 1, "embed_detections": 7, "track": 63, "mot_metrics": 3,
-                      "mot_comparison": 1,
+                      "mot_comparison": 1, "trackeval_export": 1,
                       "tracking_overlay": 1, "benchmark_table": 1,
                       "all": 1}, out.stdout[-2000:]
 
@@ -107,7 +107,8 @@ def test_small_run_then_incremental_rebuilds(small_run):
         edited.write_text(yaml.safe_dump(edited_config))
         return job_counts(snakemake(tmp_path, "-n", "all", "--configfile", str(edited)).stdout)
 
-    tracking = {"mot_comparison": 1, "tracking_overlay": 1, "benchmark_table": 1, "all": 1}
+    tracking = {"mot_comparison": 1, "trackeval_export": 1, "tracking_overlay": 1,
+                "benchmark_table": 1, "all": 1}
     heads = {"train_head": 5, "train_reference_head": 2, "evaluate_head": 35, "tables": 1,
              "roc_figures": 1}
     tracklets = {"tracklets": 15, "tracklet_summary": 1}
@@ -156,11 +157,12 @@ def test_small_run_then_incremental_rebuilds(small_run):
     if (REAL_DATA / "TUD-Campus" / "seqinfo.ini").is_file():
         assert dry_run_with("tracker", "real_sequences", [str(REAL_DATA / "TUD-Campus")]) == {
             "embed_detections": 1, "track": 3, "mot_metrics": 3, "mot_comparison": 1,
-            "benchmark_table": 1, "all": 1}
+            "trackeval_export": 1, "benchmark_table": 1, "all": 1}
     # A detector's score thresholds rerun only that detector's copies (three variants).
     scores = yaml.safe_load(SMALL_CONFIG.read_text())["tracker"]["detector_scores"]
     assert dry_run_with("tracker", "detector_scores", {**scores, "DPM": [-0.5, 0.3]}) == {
-        "track": 3, "mot_metrics": 3, "mot_comparison": 1, "benchmark_table": 1, "all": 1}
+        "track": 3, "mot_metrics": 3, "mot_comparison": 1, "trackeval_export": 1,
+        "benchmark_table": 1, "all": 1}
     # Edits of the code: a copy of the project with one module changed (Snakemake imports
     # the package beside the Snakefile) reruns what runs that module; a comment, nothing.
     def dry_run_with_edited(module: str, addition: str) -> dict[str, int]:
@@ -184,7 +186,8 @@ def test_small_run_then_incremental_rebuilds(small_run):
     assert dry_run_with_edited("boxes", "\nEDITED = True\n") == {
         "track": 9, "mot_metrics": 3, **tracking}
     assert dry_run_with_edited("metrics", "\nEDITED = True\n") == {
-        "mot_metrics": 3, "mot_comparison": 1, "benchmark_table": 1, "all": 1}
+        "mot_metrics": 3, "mot_comparison": 1, "trackeval_export": 1, "benchmark_table": 1,
+        "all": 1}
     # tracklets.py: the sets, the heads that learn from them and their evaluations; the
     # trackers only through the retrained head.
     assert dry_run_with_edited("tracklets", "\nEDITED = True\n") == {
