@@ -170,20 +170,25 @@ class FeatureBank:
         return x[:, 0], x[:, 1:]
 
 
+def _sequences_named(seq_column) -> set[str]:
+    """The distinct sequences of a tracklet table's ``seq`` column (lists of names)."""
+    return set(np.unique(seq_column.combine_chunks().flatten().to_numpy(zero_copy_only=False)))
+
+
 def tracklet_sequences(paths: list[str | Path]) -> set[str]:
     """The sequences whose features some tracklet of these sets names."""
     seqs: set[str] = set()
     for path in paths:
-        column = pq.read_table(path, columns=["seq"]).column("seq").combine_chunks()
-        seqs |= set(np.unique(column.flatten().to_numpy(zero_copy_only=False)))
+        seqs |= _sequences_named(pq.read_table(path, columns=["seq"]).column("seq"))
     return seqs
 
 
 def load_tracklet_features(tracklet_paths: list[str | Path], feature_paths: list[str | Path]
                            ) -> tuple[FeatureBank, list[TrackletFeatures]]:
     """A bank of the features these tracklet sets use, and each set resolved to its rows
-    (only the columns that name features are read; schema in :mod:`msdoas.tracklets`)."""
-    bank = FeatureBank.from_files(feature_paths, tracklet_sequences(tracklet_paths))
-    columns = ["seq", "crop_index", "label"]
-    return bank, [bank.resolve(pq.read_table(p, columns=columns).to_pandas())
-                  for p in tracklet_paths]
+    (each file read once, only the columns that name features; schema in
+    :mod:`msdoas.tracklets`)."""
+    tables = [pq.read_table(p, columns=["seq", "crop_index", "label"]) for p in tracklet_paths]
+    named = set().union(*(_sequences_named(t.column("seq")) for t in tables))
+    bank = FeatureBank.from_files(feature_paths, named)
+    return bank, [bank.resolve(t.to_pandas()) for t in tables]
