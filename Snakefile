@@ -18,6 +18,7 @@ include: "workflow/rules/tracklets.smk"
 include: "workflow/rules/heads.smk"
 include: "workflow/rules/evaluation.smk"
 include: "workflow/rules/tracking.smk"
+include: "workflow/rules/tuning.smk"
 include: "workflow/rules/benchmarks.smk"
 
 

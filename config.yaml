@@ -13,6 +13,8 @@ dataset:
 synth:                   # the synthetic MOT17-like default (only when dataset.root is null)
   train_sequences: 7     # SYN-01..SYN-07 in train/
   test_sequences: 7      # SYN-08..SYN-14 in test/ (with gt, unlike MOT17's test split)
+  val_sequences: 3       # SYN-15..SYN-17 in val/: the tracker's validation sequences (people
+                         # no model learns from), tracked only by the tune target
   frames: [200, 300]     # each sequence draws its length in this range
   people: [14, 22]       # pedestrians in the scene at once, drawn per sequence
   image_size: [960, 540]        # width, height
@@ -106,5 +108,31 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   min_hits: 3            # consecutive matches before a track is reported
   max_age: 30            # frames a lost track is kept
   gating: true           # forbid pairs outside the Kalman chi-square 95% gate
+  report_box: detection  # a matched track reports its detection's box (or kalman: the
+                         # corrected Kalman box, which lags low-IoU matches)
+  coast_frames: 5        # a lost track is still reported, at its Kalman prediction, for
+                         # this many frames (0: only matched tracks are reported)
+  reid: true             # re-identify lost tracks by appearance alone, outside the gate
+  reid_similarity: 0.9   # ... where DoAS >= reid_similarity
+  reid_radius: 2.0       # ... and the centre is within reid_radius track heights
+  variant_settings:      # per-variant values of the keys above: the tune target's winners
+                         # (results/tuning/best.yaml, chosen on the val/ sequences from
+                         # the values above; README: Tracking)
+    msdoas: {appearance_weight: 0.5, coast_frames: 5, max_age: 60, max_cost: 0.7,
+             min_hits: 2, reid_similarity: 0.9}
+    ssdoas: {appearance_weight: 0.3, coast_frames: 5, max_age: 60, max_cost: 0.7,
+             min_hits: 2, reid_similarity: 0.8}
+    motion: {coast_frames: 5, max_age: 60, max_cost: 0.7, min_hits: 2}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
+
+tuning:                  # snakemake --cores 2 tune: settings tried on the validation
+                         # sequences (synth val/), one key at a time (results/tuning/)
+  grid:
+    appearance_weight: [0.3, 0.4, 0.5, 0.6, 0.7]
+    max_cost: [0.6, 0.7, 0.8, 0.9]
+    min_hits: [2, 3]
+    max_age: [30, 60]
+    coast_frames: [0, 2, 5, 8]
+    reid_similarity: [0.8, 0.9, 0.95]
+  rounds: 2

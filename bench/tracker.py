@@ -1,11 +1,13 @@
 """Tracker association speed, and end to end with detection embedding, measured in one run.
 
-    python bench/tracker.py [--people 25] [--frames 400] [--threads 2] [--out FILE.json]
+    python bench/tracker.py [--people 25 105] [--frames 400] [--threads 2] [--out FILE.json]
 
 Association: a synthetic scene of ``--people`` walkers (each a detection per frame, with
-jitter, a few misses and false alarms) and random unit 1000-d features drawn per identity;
-the default-size MS-DoAS head (random weights: speed does not depend on them). Frames/s of
-``Tracker.update`` (everything but embedding) for each variant.
+jitter and a few misses: 25 people give about 24 detections a frame, as the synthetic
+default; 105 about 100, as dense as MOT20) and random unit 1000-d features drawn per
+identity; the default-size MS-DoAS head (random weights: speed does not depend on them).
+Frames/s of ``Tracker.update`` (everything but embedding) for each variant, with each
+variant's track-job settings (``tracker.variant_settings`` included).
 
 End to end: the detections of the first ``--frames`` frames of a 640x480 synthetic sequence
 rendered here, cut from the decoded frames, embedded with the default-size net, then tracked.
@@ -14,7 +16,18 @@ Not a test: it asserts nothing.
 
 from __future__ import annotations
 
-import argparse
+import os
+import sys
+
+# The association runs with one thread per job, as the track rule does: Snakemake sets the
+# BLAS thread variables to a rule's threads. Without this, NumPy's BLAS would spread a
+# frame's small matrix products over both cores and wait for the busier one.
+_THREADS = next((sys.argv[k + 1] for k, arg in enumerate(sys.argv[:-1]) if arg == "--threads"),
+                "1")
+for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, _THREADS)
+
+import argparse  # noqa: E402 (after the thread variables, which NumPy reads on import)
 import json
 import tempfile
 import time
@@ -30,6 +43,7 @@ from msdoas.embedding import InferenceSettings, VGG11Embedding, embed, use_bf16
 from msdoas.head import HeadSettings, MSDoASHead
 from msdoas.settings import stage_settings
 from msdoas.tracking import Tracker, TrackerSettings
+from msdoas.tracking.appearance import MULTI_SHOT, VARIANTS
 from msdoas.tracking.run import track_detections
 
 
@@ -58,6 +72,7 @@ def synthetic_detections(people: int, frames: int, seed: int = 0
 def association_fps(variant: str, det: pd.DataFrame, features: np.ndarray, frames: int,
                     head: MSDoASHead, settings: TrackerSettings,
                     repeats: int = 3) -> float:
+    """Frames/s of the tracker alone, the best of ``repeats`` runs after a warm-up."""
     warm = det[det["frame"] <= 60]  # one-time costs (oneDNN kernels per shape) first
     track_detections(Tracker(settings, variant, head if variant == "msdoas" else None), warm,
                      None if variant == "motion" else features[:len(warm)], 60)
@@ -104,7 +119,8 @@ def end_to_end_fps(frames: int, seed: int, settings: TrackerSettings, head: MSDo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--people", type=int, default=25)
+    parser.add_argument("--people", type=int, nargs="+", default=[25, 105],
+                        help="walkers per scene, one association measurement each")
     parser.add_argument("--frames", type=int, default=400)
     parser.add_argument("--e2e-frames", type=int, default=150)
     parser.add_argument("--threads", type=int, default=1,
@@ -115,17 +131,19 @@ def main() -> None:
     torch.manual_seed(0)
     config = load_config()
     # the settings of a FRCNN track job and of the tracker's head, as the pipeline has them
-    settings = TrackerSettings.from_config(stage_settings(config, "track",
-                                                          sequence="SYN-08-FRCNN"))
+    settings = {variant: TrackerSettings.from_config(stage_settings(
+        config, "track", sequence="SYN-08-FRCNN", variant=variant)) for variant in VARIANTS}
     head_settings = stage_settings(config, "train-head", train_set=config["tracker"]["head"])
     head = MSDoASHead(HeadSettings.from_config(head_settings).arch()).eval()
-    det, features = synthetic_detections(args.people, args.frames)
-    report = {"threads": args.threads, "people": args.people,
-              "detections_per_frame": len(det) / args.frames, "association_fps": {}}
-    for variant in ("msdoas", "ssdoas", "motion"):
-        report["association_fps"][variant] = association_fps(variant, det, features,
-                                                             args.frames, head, settings)
-    report["end_to_end"] = end_to_end_fps(args.e2e_frames, 5, settings, head,
+    report = {"threads": args.threads, "association": []}
+    for people in args.people:
+        det, features = synthetic_detections(people, args.frames)
+        fps = {variant: association_fps(variant, det, features, args.frames, head,
+                                        settings[variant]) for variant in VARIANTS}
+        report["association"].append({"people": people,
+                                      "detections_per_frame": len(det) / args.frames,
+                                      "fps": fps})
+    report["end_to_end"] = end_to_end_fps(args.e2e_frames, 5, settings[MULTI_SHOT], head,
                                           InferenceSettings.from_config(
                                               stage_settings(config, "embed")))
     print(json.dumps(report, indent=2))

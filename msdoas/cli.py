@@ -150,12 +150,29 @@ def cmd_embed_detections(args: argparse.Namespace) -> None:
 def cmd_track(args: argparse.Namespace) -> None:
     from msdoas.tracking.run import EmbedHere, track_sequence
     from msdoas.tracking.tracker import TrackerSettings
-    settings = _settings(args, TrackerSettings, sequence=Path(args.sequence_dir).name)
+    settings = _settings(args, TrackerSettings, sequence=Path(args.sequence_dir).name,
+                         variant=args.variant)
     embed_here = None
     if args.embedding is not None:
         embed_here = EmbedHere(args.embedding, args.bf16, args.compile, args.device)
     track_sequence(args.sequence_dir, args.out, args.variant, settings, args.detections,
                    args.head, embed_here, args.threads or 1, _progress(args))
+
+
+def cmd_tune(args: argparse.Namespace) -> None:
+    import torch
+
+    from msdoas.tuning import TuneSettings, tune_tracker
+    torch.set_num_threads(max(1, args.threads or 1))
+    settings = _settings(args, TuneSettings,
+                         sequences=[Path(folder).name for folder in args.sequence_dirs])
+    tune_tracker(args.sequence_dirs, args.variant, settings, args.out, args.detections,
+                 args.head)
+
+
+def cmd_tuning_table(args: argparse.Namespace) -> None:
+    from msdoas.tuning import tuning_table
+    tuning_table(args.tables, args.out_csv, args.out_md, args.out_yaml)
 
 
 def cmd_mot_metrics(args: argparse.Namespace) -> None:
@@ -315,6 +332,18 @@ def _tracking_commands() -> list[Command]:
             (("--compile",), {"default": "auto", "type": _auto_or_bool,
                               "help": "--embedding: embedding.compile (auto, true, false)"}),
             DEVICE, QUIET, (("--threads",), {"type": int, "default": 1}))),
+        Command("tune", "choose one variant's tracker settings on validation sequences",
+                cmd_tune, (
+                    _paths("--sequence-dirs", "validation sequences (with gt)"),
+                    (("--variant",), {"choices": VARIANTS, "default": VARIANTS[0]}),
+                    (("--detections",), {"type": Path, "nargs": "+", "default": None,
+                                         "help": "their detection features, one per folder"}),
+                    _path("--head", "the msdoas variant's MS-DoAS head", False),
+                    _path("--out"), SETTINGS, CONFIG, THREADS)),
+        Command("tuning-table", "every variant's tuning trials in one table, the winners "
+                "as a config snippet", cmd_tuning_table, (
+                    _paths("--tables"), _path("--out-csv"), _path("--out-md"),
+                    _path("--out-yaml"))),
         Command("mot-metrics", "MOTChallenge metrics of tracker results", cmd_mot_metrics, (
             _paths("--results"), _paths("--sequence-dirs"),
             (("--title",), {"default": "Tracking"}), _path("--out-csv"), _path("--out-md"),

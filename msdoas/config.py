@@ -21,9 +21,28 @@ SCHEMA_PATH = PROJECT_ROOT / "workflow" / "schemas" / "config.schema.yaml"
 DEFAULT_CONFIG = PROJECT_ROOT / "config.yaml"
 
 
+#: tracker keys a track job does not read (which sequences, which variants, which head
+#: file are the rule's inputs; the thresholds are resolved per detector; the variants' own
+#: values are merged in): the others are the association keys a variant may set
+TRACKER_WORKFLOW_KEYS = ("head", "variants", "splits", "real_sequences", "detector_scores",
+                         "overlay_frames", "variant_settings")
+
+
 def load_schema() -> dict[str, Any]:
+    """The config schema, with ``tracker.variant_settings`` and ``tuning.grid`` filled in
+    from the tracker's own association keys (one definition of each key and its type)."""
     with open(SCHEMA_PATH, encoding="utf-8") as handle:
-        return yaml.safe_load(handle)
+        schema = yaml.safe_load(handle)
+    tracker = schema["properties"]["tracker"]["properties"]
+    association = {k: v for k, v in tracker.items()
+                   if k not in TRACKER_WORKFLOW_KEYS and k != "bf16"}
+    for variant in tracker["variant_settings"]["properties"].values():
+        variant.update(type="object", additionalProperties=False, properties=association)
+    schema["properties"]["tuning"]["properties"]["grid"].update(
+        additionalProperties=False,
+        properties={k: {"description": f"Values of tracker.{k} to try.", "type": "array",
+                        "minItems": 1, "items": v} for k, v in association.items()})
+    return schema
 
 
 def _key_path(parts: list[Any]) -> str:

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from msdoas import mot
-from msdoas.synth import SynthSettings, job_to_json, plan_sequences
+from msdoas.synth import VAL_SPLIT, SynthSettings, job_to_json, plan_sequences
 
 SYNTH_ROOT = "results/data/SYN17"
 
@@ -86,8 +86,15 @@ def unique_sequences(config: dict[str, Any]) -> list[SequenceRef]:
 
 def learning_sequences(config: dict[str, Any]) -> list[SequenceRef]:
     """The unique sequences with gt: what crops, the identity split and everything learnt
-    are made from (a sequence without gt is only tracked)."""
-    return [ref for ref in unique_sequences(config) if ref.has_gt]
+    are made from (a sequence without gt is only tracked; the synthetic val/ sequences
+    only tune the tracker)."""
+    return [ref for ref in unique_sequences(config) if ref.has_gt and ref.split != VAL_SPLIT]
+
+
+def validation_sequences(config: dict[str, Any]) -> list[SequenceRef]:
+    """Every detector copy of the tracker's validation sequences (the synthetic val/):
+    what the ``tune`` target tracks to choose the tracker's settings."""
+    return [ref for ref in sequences(config) if ref.split == VAL_SPLIT]
 
 
 def synth_job(config: dict[str, Any], base: str) -> str:

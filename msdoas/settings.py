@@ -19,8 +19,11 @@ embed          width, fc, batch_norm, bf16, compile,         embedding.Inference
 tracklets      the tracklets section                        tracklets.TrackletSettings
 train-head     the head keys with the set's per_set          head.HeadSettings
                overrides
-track          the tracker's association keys, the          tracking.TrackerSettings
+track          the tracker's association keys (with the     tracking.TrackerSettings
+               variant's variant_settings), the
                detector's score thresholds, memory = T
+tune           sequences (each validation sequence's        tuning.TuneSettings
+               track settings), tuning.grid, rounds
 overlay        frames                                       (an int)
 ============== ============================================ ============================
 
@@ -32,15 +35,12 @@ from __future__ import annotations
 import json
 from typing import Any, Callable
 
+from msdoas.config import TRACKER_WORKFLOW_KEYS
 from msdoas.mot import split_detector
 
 #: embedding keys used only to compute features (a change reruns features, not training)
 EMBEDDING_INFERENCE_KEYS = ("compile", "inference_batch")
 EMBEDDING_ARCH_KEYS = ("width", "fc", "batch_norm")
-#: tracker keys a track job does not read (which sequences, which variants, which head
-#: file are the rule's inputs; the thresholds are resolved per detector)
-_TRACKER_WORKFLOW_KEYS = ("head", "variants", "splits", "real_sequences", "detector_scores",
-                          "overlay_frames")
 DEFAULT_DETECTOR = "default"  # the detector_scores entry of sequences without a suffix
 
 
@@ -88,12 +88,26 @@ def score_thresholds(config: dict[str, Any], detector: str | None) -> dict[str, 
     return {"low_score": float(low), "high_score": float(high)}
 
 
-def _track(config: dict[str, Any], sequence: str) -> dict[str, Any]:
-    """One track job: the association settings, the thresholds of ``sequence``'s detector
-    (its folder name's suffix) and T, the features a track keeps."""
-    section = {k: v for k, v in config["tracker"].items() if k not in _TRACKER_WORKFLOW_KEYS}
-    return {**section, **score_thresholds(config, split_detector(sequence)[1]),
+def _track(config: dict[str, Any], sequence: str, variant: str | None = None
+           ) -> dict[str, Any]:
+    """One track job: the association settings with ``variant``'s own values
+    (``tracker.variant_settings``, the tune target's winners), the thresholds of
+    ``sequence``'s detector (its folder name's suffix) and T, the features a track keeps."""
+    tracker = config["tracker"]
+    section = {k: v for k, v in tracker.items() if k not in TRACKER_WORKFLOW_KEYS}
+    own = tracker.get("variant_settings", {}).get(variant, {})
+    return {**section, **own, **score_thresholds(config, split_detector(sequence)[1]),
             "memory": config["tracklets"]["T"]}
+
+
+def _tune(config: dict[str, Any], sequences: list[str]) -> dict[str, Any]:
+    """One tune job (each variant's the same): the track settings of each validation
+    sequence (folder names) without any variant's own values, so that the search and its
+    winners do not depend on the winners pasted into ``tracker.variant_settings``; the grid
+    and the rounds."""
+    tuning = config.get("tuning", {})
+    return {"sequences": {name: _track(config, name) for name in sequences},
+            **{k: tuning[k] for k in ("grid", "rounds") if k in tuning}}
 
 
 def _overlay(config: dict[str, Any]) -> int:
@@ -104,13 +118,13 @@ STAGES: dict[str, Callable[..., Any]] = {
     "preview": _preview, "crops": _crops, "split": _split,
     "train-embedding": _train_embedding, "embed": _embed, "embed-detections": _embed,
     "tracklets": _tracklets, "tracklet-summary": _tracklets, "train-head": _train_head,
-    "track": _track, "overlay": _overlay,
+    "track": _track, "tune": _tune, "overlay": _overlay,
 }
 
 
 def stage_settings(config: dict[str, Any], stage: str, **context: str) -> Any:
     """The settings of one job of ``stage`` (``context``: ``train_set`` for train-head,
-    ``sequence`` for track)."""
+    ``sequence`` and ``variant`` for track, ``sequences`` for tune)."""
     if stage not in STAGES:
         raise KeyError(f"no settings for stage {stage!r}; stages: {', '.join(STAGES)}")
     return STAGES[stage](config, **context)

@@ -27,7 +27,8 @@ def small_synth(tmp_path_factory: pytest.TempPathFactory):
     from msdoas.synth import SynthSettings, generate_sequence, plan_sequences
 
     root = tmp_path_factory.mktemp("synth")
-    settings = SynthSettings(train_sequences=1, test_sequences=1, frames=(60, 60),
+    settings = SynthSettings(train_sequences=1, test_sequences=1, val_sequences=0,
+                             frames=(60, 60),
                              people=(10, 10), image_size=(640, 360))
     plans = plan_sequences(settings, 5)
     stats = [generate_sequence(p, settings, 5, root, progress=False) for p in plans]

@@ -55,6 +55,17 @@ def test_default_config_is_valid_and_documented_in_the_schema(config):
     (lambda c: c["head"].update(per_set={"TR3": {"learning_rate": 0.1}}),
      "'head.per_set.TR3.learning_rate' is unknown. Allowed keys here: hidden, contrast"),
     (lambda c: c["head"].update(per_set={"TR3": {"lr": 0}}), "'head.per_set.TR3.lr': 0 is"),
+    (lambda c: c["tracker"].update(variant_settings={"msdoas": {"head": "TR4"}}),
+     "'tracker.variant_settings.msdoas.head' is unknown"),
+    (lambda c: c["tracker"].update(variant_settings={"sort": {}}),
+     "'tracker.variant_settings.sort' is unknown"),
+    (lambda c: c["tracker"].update(variant_settings={"motion": {"max_cost": 2}}),
+     "'tracker.variant_settings.motion.max_cost': 2 is greater than the maximum of 1"),
+    (lambda c: c["tracker"].update(report_box="mean"), "'tracker.report_box': 'mean' is not one"),
+    (lambda c: c["tuning"]["grid"].update(speed=[1]), "'tuning.grid.speed' is unknown"),
+    (lambda c: c["tuning"]["grid"].update(min_hits=[0, 2]),
+     "'tuning.grid.min_hits[0]': 0 is less than the minimum of 1"),
+    (lambda c: c["tuning"]["grid"].update(reid=[]), "'tuning.grid.reid': [] should be non-empty"),
 ])
 def test_bad_values_name_the_key_and_the_allowed_range(config, edit, message):
     edit(config)
@@ -96,6 +107,13 @@ def test_strings_from_the_command_line_are_parsed_as_the_schema_types():
     sizes = coerce_strings(["200", "300"], load_schema()["properties"]["synth"]["properties"]
                            ["frames"])
     assert sizes == [200, 300]
+    # The per-variant settings and the tuning grid take the tracker keys' own types.
+    tuned = load_config()
+    tuned["tracker"]["variant_settings"] = {"motion": {"max_cost": "0.8", "reid": "false"}}
+    tuned["tuning"]["grid"] = {"min_hits": ["2", "3"]}
+    validate_config(tuned)
+    assert tuned["tracker"]["variant_settings"]["motion"] == {"max_cost": 0.8, "reid": False}
+    assert tuned["tuning"]["grid"] == {"min_hits": [2, 3]}
     # What does not parse still fails, naming the key.
     bad = load_config()
     bad["tracker"]["appearance_weight"] = "high"

@@ -20,6 +20,7 @@ from msdoas.splits import SplitSettings
 from msdoas.tracking import VARIANTS
 from msdoas.tracking.tracker import TrackerSettings
 from msdoas.tracklets import TrackletSettings
+from msdoas.tuning import TuneSettings
 
 #: stage -> (typed settings class, the context of one of its jobs)
 TYPED = {
@@ -31,6 +32,7 @@ TYPED = {
     "tracklets": (TrackletSettings, {}),
     "tracklet-summary": (TrackletSettings, {}),
     "train-head": (HeadSettings, {"train_set": "TR1"}),
+    "tune": (TuneSettings, {"sequences": ["SYN-15-DPM", "SYN-15-FRCNN"]}),
     "track": (TrackerSettings, {"sequence": "SYN-08-FRCNN"}),
 }
 UNTYPED = {"preview": ("preview", "frames"), "overlay": ("tracker", "overlay_frames")}
@@ -57,7 +59,8 @@ def test_stage_settings_are_exactly_the_classes_fields(config, stage):
     assert list(passed) == sorted(section)  # sorted keys: a stable param
 
 
-@pytest.mark.parametrize("stage", [s for s in TYPED if TYPED[s][0] is not TrackletSettings])
+@pytest.mark.parametrize("stage", [s for s in TYPED
+                                   if TYPED[s][0] not in (TrackletSettings, TuneSettings)])
 def test_defaults_are_the_configs_values(config, stage):
     cls, context = TYPED[stage]
     assert cls.from_config(stage_settings(config, stage, **context)) == cls()
@@ -84,6 +87,33 @@ def test_plain_value_stages(config, stage):
     section, key = UNTYPED[stage]
     assert stage_settings(config, stage) == config[section][key]
     assert isinstance(stage_settings(config, stage), int)
+
+
+def test_tune_settings_are_the_validation_sequences_track_settings(config):
+    from msdoas.pipeline import validation_sequences
+    names = [ref.name for ref in validation_sequences(config)]
+    assert names == [f"SYN-{b}-{d}" for b in (15, 16, 17) for d in ("DPM", "FRCNN", "SDP")]
+    tune = TuneSettings.from_config(stage_settings(config, "tune", sequences=names))
+    assert list(tune.sequences) == names
+    assert tune.sequences["SYN-15-DPM"] == stage_settings(config, "track",
+                                                          sequence="SYN-15-DPM")
+    tuned = copy.deepcopy(config)  # the search starts from the shared settings
+    tuned["tracker"]["variant_settings"] = {"ssdoas": {"max_cost": 0.85}}
+    assert stage_settings(tuned, "tune", sequences=names) == \
+        stage_settings(config, "tune", sequences=names)
+    assert tune.grid == config["tuning"]["grid"] and tune.rounds == config["tuning"]["rounds"]
+    assert "appearance_weight" in tune.grid_for("ssdoas")
+    assert "appearance_weight" not in tune.grid_for("motion")
+
+
+def test_a_variants_own_settings_override_only_its_track_jobs(config):
+    tuned = copy.deepcopy(config)
+    tuned["tracker"]["variant_settings"]["motion"] = {"max_cost": 0.85, "min_hits": 2}
+    motion = stage_settings(tuned, "track", sequence="SYN-08-SDP", variant="motion")
+    msdoas = stage_settings(tuned, "track", sequence="SYN-08-SDP", variant="msdoas")
+    assert (motion["max_cost"], motion["min_hits"]) == (0.85, 2)
+    assert msdoas == stage_settings(config, "track", sequence="SYN-08-SDP", variant="msdoas")
+    assert "variant_settings" not in motion
 
 
 def test_track_settings_resolve_the_detectors_thresholds(config):

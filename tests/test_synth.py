@@ -18,11 +18,21 @@ from msdoas.synth.render import Sprite, compose, draw_person, place, visible_box
 from msdoas.synth.world import count_identities
 
 
+def test_validation_sequences_renumber_nothing_before_them():
+    """val/ comes after test/: adding it leaves every train and test sequence as it was."""
+    without = plan_sequences(SynthSettings(val_sequences=0), 17)
+    with_val = plan_sequences(SynthSettings(val_sequences=3), 17)
+    assert with_val[:len(without)] == without
+    assert [p.split for p in with_val[len(without):]] == ["val"] * 3
+    val = with_val[len(without):]
+    assert val[0].moving_camera and (val[2].width, val[2].height) == (640, 480)
+
+
 def test_default_plan_is_mot17_like():
     settings = SynthSettings()
     plans = plan_sequences(settings, 17)
-    assert [p.split for p in plans] == ["train"] * 7 + ["test"] * 7
-    assert [p.name for p in plans] == [f"SYN-{i:02d}" for i in range(1, 15)]
+    assert [p.split for p in plans] == ["train"] * 7 + ["test"] * 7 + ["val"] * 3
+    assert [p.name for p in plans] == [f"SYN-{i:02d}" for i in range(1, 18)]
     for split in ("train", "test"):
         in_split = [p for p in plans if p.split == split]
         assert sum(p.moving_camera for p in in_split) >= 1

@@ -35,7 +35,7 @@ def test_kalman_follows_constant_velocity():
     np.testing.assert_allclose(predicted[4:6], [3.0, -1.0], atol=0.1)
 
 
-def test_gating_matrix_matches_the_textbook_mahalanobis_distance():
+def test_gating_distances_match_the_textbook_mahalanobis_distance():
     kf = KalmanFilter()
     rng = np.random.default_rng(0)
     means, covs = zip(*[kf.predict(*kf.initiate(np.array([x, 50.0, 0.5, h])))
@@ -43,7 +43,9 @@ def test_gating_matrix_matches_the_textbook_mahalanobis_distance():
     means, covs = np.stack(means), np.stack(covs)
     boxes = np.c_[rng.uniform(0, 220, 5), rng.uniform(30, 70, 5), np.full(5, 0.5),
                   rng.uniform(40, 90, 5)]
-    matrix = kf.gating_matrix(means, covs, boxes)
+    rows, cols = np.divmod(np.arange(15), 5)
+    pairs = kf.gating_pairs(means, kf.projected_cov(means, covs), boxes, rows, cols)
+    matrix = pairs.reshape(3, 5)
     for a in range(3):
         projected, s = kf.project(means[a], covs[a])
         for n in range(5):
@@ -120,32 +122,60 @@ def test_settled_pairs_are_the_lone_pairs_whose_cost_bound_decides():
 # ------------------------------------------------------------------ the tracker
 
 
-def _walkers(frames: int = 40) -> pd.DataFrame:
-    """Three people walking straight, one of them missed in frames 20-23."""
+def _walkers(frames: int = 40, miss: bool = True) -> pd.DataFrame:
+    """Three people walking straight, one of them missed in frames 20-23 (``miss``)."""
     rows = []
     for f in range(1, frames + 1):
         for ident, (x0, vx) in enumerate([(50, 4), (300, -3), (150, 0.5)], start=1):
-            if ident == 2 and 20 <= f <= 23:
+            if miss and ident == 2 and 20 <= f <= 23:
                 continue
             rows.append((f, ident, x0 + vx * f, 100.0 + 20 * ident, 40.0, 100.0, 0.9))
     return pd.DataFrame(rows, columns=["frame", "id", "x", "y", "w", "h", "score"])
 
 
-def test_motion_tracker_keeps_identities_through_a_short_miss():
-    truth = _walkers()
-    settings = TrackerSettings(min_hits=3, max_age=10)
-    results = track_detections(Tracker(settings, "motion"), truth, None, 40)
-    # Confirmed after min_hits frames, then every box of every frame is reported.
+@pytest.mark.parametrize("coast_frames", [0, 4])
+def test_motion_tracker_keeps_identities_through_a_short_miss(coast_frames):
+    detections = _walkers()
+    settings = TrackerSettings(min_hits=3, max_age=10, coast_frames=coast_frames)
+    results = track_detections(Tracker(settings, "motion"), detections, None, 40)
+    # Confirmed after min_hits frames, then every detection's box is reported as it is.
     assert results[results["frame"] < 3].empty
-    gt = truth.assign(consider=1, **{"class": 1}, visibility=1.0)
-    summary = metrics.mot_summary({"walk": (gt, results)})
-    assert summary.loc["walk", "IDsw"] == 0
+    reported = results.merge(detections, on=["frame", "x", "y", "w", "h"])
+    assert len(reported) == len(detections[detections["frame"] >= 3])
+    # The person missed in frames 20-23 is still in the gt there (an occlusion): coasting
+    # reports the track's prediction, exact for a straight walk; without it, 4 FN.
+    gt = _walkers(miss=False).assign(consider=1, **{"class": 1}, visibility=1.0)
+    summary = metrics.mot_summary({"walk": (gt, results)}).loc["walk"]
+    assert summary["IDsw"] == 0 and summary["FP"] == 0
     assert results["id"].nunique() == 3
-    assert summary.loc["walk", "FP"] == 0
+    assert summary["FN"] == 3 * 2 + (4 if coast_frames == 0 else 0)
+
+
+def test_a_lost_track_is_reported_at_its_prediction_for_coast_frames_only():
+    tracker = Tracker(TrackerSettings(min_hits=1, max_age=10, coast_frames=2), "motion")
+    for step in range(3):  # walking right, 5 px a frame
+        tracker.update(np.array([[10.0 + 5 * step, 10, 20, 50]]), np.array([0.9]))
+    coasted = [tracker.update(np.zeros((0, 4)), np.zeros(0)) for _ in range(3)]
+    assert [[t for t, _, _ in frame] for frame in coasted] == [[1], [1], []]
+    # Moved on as predicted (the velocity estimate still growing towards 5 px a frame).
+    assert 20.0 < coasted[0][0][1][0] < coasted[1][0][1][0] < 30.0
+    assert len(tracker.state) == 1  # still kept (max_age), only no longer reported
+
+
+def test_report_box_detection_gives_the_matched_box_kalman_the_filtered_one():
+    boxes = [np.array([[10.0 + 5 * k + (3 if k == 3 else 0), 10, 20, 50]]) for k in range(4)]
+    reported = {}
+    for report_box in ("detection", "kalman"):
+        tracker = Tracker(TrackerSettings(min_hits=1, report_box=report_box), "motion")
+        reported[report_box] = [tracker.update(b, np.array([0.9]))[0][1] for b in boxes]
+    np.testing.assert_array_equal(reported["detection"][3], boxes[3][0])
+    assert not np.allclose(reported["kalman"][3], boxes[3][0])  # a jump is smoothed
+    with pytest.raises(ValueError, match="report_box"):
+        TrackerSettings(report_box="mean")
 
 
 def test_empty_frames_age_and_end_tracks():
-    settings = TrackerSettings(min_hits=1, max_age=2)
+    settings = TrackerSettings(min_hits=1, max_age=2, coast_frames=0)
     tracker = Tracker(settings, "motion")
     box = np.array([[10.0, 10.0, 20.0, 50.0]])
     assert [t for t, _, _ in tracker.update(box, np.array([0.9]))] == [1]
@@ -228,6 +258,38 @@ def test_single_shot_strategy_compares_each_tracks_latest_feature():
     got = strategy.similarity(feasible, np.arange(3))
     np.testing.assert_allclose(got[0], single_shot_doas_matrix(latest[:1], detections)[0])
     assert not got[1].any()  # a track with no feasible pair is not scored
+
+
+@pytest.mark.parametrize("same_person", [True, False])
+def test_a_lost_track_is_re_identified_by_appearance_outside_the_gate(same_person):
+    """A person lost for 3 frames comes back 60 px from where they were (IoU 0, outside the
+    Kalman gate): the same looks take the old id, other looks a new one."""
+    rng = np.random.default_rng(2)
+    looks = rng.normal(size=(2, 8)).astype(np.float32)
+    settings = TrackerSettings(min_hits=1, coast_frames=0, reid_similarity=0.9)
+    tracker = Tracker(settings, "ssdoas")
+    for frame in range(5):
+        tracker.update(np.array([[10.0, 10, 20, 50]]), np.array([0.9]), looks[:1])
+    for _ in range(3):
+        tracker.update(np.zeros((0, 4)), np.zeros(0), np.zeros((0, 8), np.float32))
+    back = looks[:1] if same_person else looks[1:]
+    out = tracker.update(np.array([[70.0, 10, 20, 50]]), np.array([0.9]), back)
+    assert [t for t, _, _ in out] == ([1] if same_person else [2])
+    # Beyond reid_radius track heights it is a new track whatever it looks like.
+    far = Tracker(TrackerSettings(min_hits=1, coast_frames=0, reid_radius=1.0), "ssdoas")
+    for frame in range(5):
+        far.update(np.array([[10.0, 10, 20, 50]]), np.array([0.9]), looks[:1])
+    far.update(np.zeros((0, 4)), np.zeros(0), np.zeros((0, 8), np.float32))
+    assert [t for t, _, _ in far.update(np.array([[70.0, 10, 20, 50]]), np.array([0.9]),
+                                        looks[:1])] == [2]
+
+
+def test_reid_candidates_are_near_and_of_a_like_height():
+    from msdoas.tracking.matching import reid_candidates
+    lost = np.array([[100.0, 100, 0.4, 50]])  # cx, cy, a, h
+    dets = np.array([[190.0, 100, 0.4, 50], [220.0, 100, 0.4, 50], [110.0, 100, 0.4, 100],
+                     [110.0, 100, 0.4, 40]])
+    assert reid_candidates(lost, dets, 2.0).tolist() == [[True, False, False, True]]
 
 
 def test_young_tracks_use_the_single_shot_doas():
@@ -428,7 +490,8 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess:
                           text=True, timeout=300)
 
 
-SETTINGS = '{"low_score": 0.1, "high_score": 0.5, "min_hits": 1}'
+# Without coasting: a frame without detections reports nothing.
+SETTINGS = '{"low_score": 0.1, "high_score": 0.5, "min_hits": 1, "coast_frames": 0}'
 
 
 def test_tracking_handles_empty_frames_outside_boxes_and_one_frame(tmp_path):

@@ -33,6 +33,10 @@ from msdoas.config import StageSettings
 
 log = logging.getLogger(__name__)
 
+# The folder of the synthetic tracker-validation sequences: people no model learns from,
+# tracked only to choose the tracker's settings (the ``tune`` target), never scored as test.
+VAL_SPLIT = "val"
+
 
 @dataclass(frozen=True)
 class SynthSettings(StageSettings):
@@ -40,6 +44,7 @@ class SynthSettings(StageSettings):
 
     train_sequences: int = 7
     test_sequences: int = 7
+    val_sequences: int = 3
     frames: tuple[int, int] = (200, 300)
     people: tuple[int, int] = (14, 22)
     image_size: tuple[int, int] = (960, 540)
@@ -74,9 +79,12 @@ def _sequence_rng(seed: int, index: int, stream: int) -> np.random.Generator:
 
 
 def plan_sequences(settings: SynthSettings, seed: int) -> list[SequencePlan]:
+    """Every sequence of the world: train/, test/, then val/ (the tracker's validation
+    sequences, numbered after the test ones so that adding them renumbers nothing)."""
     plans = []
     index = 0
-    for split, count in (("train", settings.train_sequences), ("test", settings.test_sequences)):
+    for split, count in (("train", settings.train_sequences), ("test", settings.test_sequences),
+                         (VAL_SPLIT, settings.val_sequences)):
         for k in range(count):
             rng = _sequence_rng(seed, index, 0)
             # The first sequence of a split gets the moving camera and the third the small

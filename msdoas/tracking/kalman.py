@@ -98,15 +98,13 @@ class KalmanFilter:
         covs = covs - gain @ projected_cov @ np.transpose(gain, (0, 2, 1))
         return means, covs
 
-    def gating_matrix(self, means: np.ndarray, covs: np.ndarray, measurements: np.ndarray,
-                      projected_cov: np.ndarray | None = None) -> np.ndarray:
-        """(A, N) squared Mahalanobis distances of N (cx, cy, a, h) boxes to A tracks.
-
-        Batched over tracks (one NumPy solve per frame, not one per track); ``projected_cov``
-        as in :meth:`update`.
-        """
-        if projected_cov is None:
-            projected_cov = self.projected_cov(means, covs)
-        d = measurements[None, :, :] - means[:, None, :4]  # (A, N, 4)
-        solved = np.linalg.solve(projected_cov, np.transpose(d, (0, 2, 1)))  # (A, 4, N)
-        return np.einsum("ani,ain->an", d, solved)
+    def gating_pairs(self, means: np.ndarray, projected_cov: np.ndarray,
+                     measurements: np.ndarray, rows: np.ndarray, cols: np.ndarray
+                     ) -> np.ndarray:
+        """(P,) squared Mahalanobis distances of N (cx, cy, a, h) boxes to A tracks, for the
+        pairs (track ``rows``, box ``cols``) only: the few that the IoU leaves, one small
+        batched solve per pair instead of every track against every box.
+        ``projected_cov``: the tracks' :meth:`projected_cov`."""
+        d = measurements[cols] - means[rows, :4]  # (P, 4)
+        solved = np.linalg.solve(projected_cov[rows], d[:, :, None])[:, :, 0]
+        return np.einsum("pi,pi->p", d, solved)

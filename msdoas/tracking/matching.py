@@ -55,3 +55,19 @@ def match_by_iou(overlap: np.ndarray, threshold: float) -> tuple[np.ndarray, np.
     """ByteTrack's second stage: pairs with IoU >= ``threshold``, minimum total 1 - IoU;
     as :func:`assign`."""
     return assign(np.where(overlap >= threshold, 1 - overlap, np.inf), 1 - threshold)
+
+
+#: a re-identified detection's height is within this ratio of the track's (either way)
+REID_HEIGHT_RATIO = 1.4
+
+
+def reid_candidates(predicted: np.ndarray, measured: np.ndarray, radius: float) -> np.ndarray:
+    """(L, N) bool: detections (N, 4) (cx, cy, a, h) near enough to lost tracks' predicted
+    (L, 4) boxes to be them: centres within ``radius`` track heights and heights within
+    :data:`REID_HEIGHT_RATIO`. Wider than the Kalman gate, which a lost track's
+    prediction outgrows (or drifts out of) within a few frames."""
+    heights = predicted[:, 3:4]
+    distance = np.linalg.norm(predicted[:, None, :2] - measured[None, :, :2], axis=2)
+    ratio = measured[None, :, 3] / heights
+    return ((distance <= radius * heights) & (ratio < REID_HEIGHT_RATIO)
+            & (ratio > 1 / REID_HEIGHT_RATIO))

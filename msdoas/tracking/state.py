@@ -41,17 +41,18 @@ class TrackState(RowArrays):
     since_update: np.ndarray  # (A,) frames since the last match
     confirmed: np.ndarray  # (A,) bool: reported
     score: np.ndarray  # (A,) score of the last matched detection
+    box: np.ndarray  # (A, 4) x y w h box of the last matched detection
 
     @classmethod
     def empty(cls) -> "TrackState":
         count = np.zeros(0, np.int64)
         return cls(count, np.zeros((0, 8)), np.zeros((0, 8, 8)), count, count,
-                   np.zeros(0, bool), np.zeros(0))
+                   np.zeros(0, bool), np.zeros(0), np.zeros((0, 4)))
 
     @classmethod
     def born(cls, ids: np.ndarray, mean: np.ndarray, cov: np.ndarray, scores: np.ndarray,
-             confirmed: bool) -> "TrackState":
+             boxes: np.ndarray, confirmed: bool) -> "TrackState":
         """New tracks after their first match (confirmed at once if ``min_hits <= 1``)."""
         n = len(ids)
         return cls(ids, mean, cov, np.ones(n, np.int64), np.zeros(n, np.int64),
-                   np.full(n, confirmed), scores)
+                   np.full(n, confirmed), scores, boxes)

@@ -1,4 +1,5 @@
-"""The online tracker: ByteTrack's two-stage association with an appearance strategy.
+"""The online tracker: ByteTrack's two-stage association, then re-identification of lost
+tracks by appearance, with an appearance strategy.
 
 :meth:`Tracker.update` takes one frame's detections (with their appearance features) and
 returns the confirmed tracks. The parts live apart: the Kalman filter
@@ -19,7 +20,7 @@ from msdoas.config import StageSettings
 from msdoas.tracking.appearance import make_appearance
 from msdoas.tracking.kalman import CHI2_95_4DOF, KalmanFilter
 from msdoas.tracking.matching import (assign, association_cost, match_by_iou,
-                                      settled_pairs)
+                                      reid_candidates, settled_pairs)
 from msdoas.tracking.state import TrackState
 
 
@@ -37,8 +38,23 @@ class TrackerSettings(StageSettings):
     min_hits: int = 3
     max_age: int = 30
     gating: bool = True
+    report_box: str = "detection"
+    coast_frames: int = 5
+    reid: bool = True
+    reid_similarity: float = 0.9
+    reid_radius: float = 2.0
     bf16: str | bool = "auto"
     memory: int = 15
+
+    def __post_init__(self) -> None:
+        if self.report_box not in REPORT_BOXES:
+            raise ValueError(f"report_box must be one of {REPORT_BOXES}, not "
+                             f"{self.report_box!r}")
+
+
+#: what a matched track reports: its matched detection's box, or the Kalman-corrected box
+#: (which lags a detection it was matched to at a low IoU: half of the FP on validation)
+REPORT_BOXES = ("detection", "kalman")
 
 
 
@@ -97,17 +113,33 @@ class Tracker:
                                                     s.max_cost)
         # 3. Second stage: leftover tracks against low-score detections, by IoU only.
         low_rows, low_dets, still_left = self._second_stage(overlaps, left_tracks, low)
-        rows, dets = np.concatenate([rows, low_rows]), np.concatenate([high[cols], low_dets])
-        # 4. Correct the matched tracks; births from unmatched high-score detections.
+        # 4. Re-identification: lost tracks against the high-score detections still left,
+        #    by appearance alone, within reid_radius track heights of the prediction.
+        reid_rows, reid_dets, still_left, left_high = self._reidentify(
+            still_left, high[left_high], measured)
+        rows = np.concatenate([rows, low_rows, reid_rows])
+        dets = np.concatenate([high[cols], low_dets, reid_dets])
+        # 5. Correct the matched tracks; births from unmatched high-score detections.
         if len(rows):
-            self._hit(rows, dets, measured, projected_cov, scores)
+            self._hit(rows, dets, measured, projected_cov, scores, boxes)
         if len(left_high):
-            self._births(high[left_high], measured, scores)
-        # 5. Age the unmatched tracks; end those lost too long (or tentative and missed).
+            self._births(left_high, measured, scores, boxes)
+        # 6. Age the unmatched tracks; end those lost too long (or tentative and missed).
         self._age_and_prune(still_left)
-        state = self.state
-        shown = state.confirmed & (state.since_update == 0)
-        return state.ids[shown], xyah_to_xywh(state.mean[shown]), state.score[shown]
+        # 7. Report the confirmed tracks matched now, and those lost for up to coast_frames
+        #    at their predicted boxes.
+        return self._reported()
+
+    def _reported(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Step 7. A lost track is reported at its prediction for ``coast_frames``: the gt
+        goes on through an occlusion, and most people come out of it where predicted."""
+        s, state = self.settings, self.state
+        shown = state.confirmed & (state.since_update <= s.coast_frames)
+        matched = state.since_update[shown] == 0
+        boxes = xyah_to_xywh(state.mean[shown])
+        if s.report_box == "detection":
+            boxes[matched] = state.box[shown][matched]
+        return state.ids[shown], boxes, state.score[shown]
 
     def _predict(self) -> np.ndarray | None:
         """Kalman-predict every track; returns their projected covariances (or None)."""
@@ -121,9 +153,11 @@ class Tracker:
                   projected_cov: np.ndarray | None) -> np.ndarray:
         """(A, N) pairs with IoU >= min_iou, inside the Kalman chi-square gate if gating."""
         feasible = overlap >= self.settings.min_iou
-        if self.settings.gating and len(measured) and len(self.state):
-            feasible &= self.kalman.gating_matrix(self.state.mean, self.state.cov, measured,
-                                                  projected_cov) <= CHI2_95_4DOF
+        if self.settings.gating and feasible.any():
+            rows, cols = np.nonzero(feasible)
+            inside = self.kalman.gating_pairs(self.state.mean, projected_cov, measured, rows,
+                                              cols) <= CHI2_95_4DOF
+            feasible[rows[~inside], cols[~inside]] = False
         return feasible
 
     def _first_stage_cost(self, feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray
@@ -146,8 +180,31 @@ class Tracker:
                                            self.settings.iou_threshold)
         return left_tracks[rows], low[cols], left_tracks[left]
 
+    def _reidentify(self, tracks: np.ndarray, candidates: np.ndarray, measured: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Step 4: confirmed tracks among ``tracks`` that missed a frame or more, matched
+        to the detections ``candidates`` whose DoAS reaches ``reid_similarity`` (most alike
+        first), where the Kalman gate no longer covers them. Returns the matched rows, their
+        detections, the tracks and candidates still left."""
+        s, state = self.settings, self.state
+        none = np.zeros(0, np.intp)
+        if not (s.reid and self.appearance.uses_features and len(tracks) and len(candidates)):
+            return none, none, tracks, candidates
+        lost = tracks[state.confirmed[tracks] & (state.since_update[tracks] >= 1)]
+        near = reid_candidates(state.mean[lost, :4], measured[candidates], s.reid_radius)
+        if not near.any():
+            return none, none, tracks, candidates
+        feasible = np.zeros((len(state), len(candidates)), bool)
+        feasible[lost] = near
+        similarity = self.appearance.similarity(feasible, candidates)[lost]
+        alike = near & (similarity >= s.reid_similarity)
+        rows, cols, _, _ = assign(np.where(alike, 1 - similarity, np.inf), 1.0)
+        matched = lost[rows]
+        return (matched, candidates[cols], tracks[~np.isin(tracks, matched)],
+                np.delete(candidates, cols))
+
     def _hit(self, rows: np.ndarray, dets: np.ndarray, measured: np.ndarray,
-             projected_cov: np.ndarray, scores: np.ndarray) -> None:
+             projected_cov: np.ndarray, scores: np.ndarray, boxes: np.ndarray) -> None:
         """Kalman-correct tracks ``rows`` with detections ``dets``; remember their looks."""
         state = self.state
         state.mean[rows], state.cov[rows] = self.kalman.update(
@@ -156,14 +213,16 @@ class Tracker:
         state.streak[rows] += 1
         state.since_update[rows] = 0
         state.score[rows] = scores[dets]
+        state.box[rows] = boxes[dets]
         state.confirmed[rows] |= state.streak[rows] >= self.settings.min_hits
 
-    def _births(self, dets: np.ndarray, measured: np.ndarray, scores: np.ndarray) -> None:
+    def _births(self, dets: np.ndarray, measured: np.ndarray, scores: np.ndarray,
+                boxes: np.ndarray) -> None:
         """New tentative tracks at detections ``dets``."""
         mean, cov = self.kalman.initiate(measured[dets])
         ids = np.arange(self.next_id, self.next_id + len(dets))
         self.next_id += len(dets)
-        self.state = self.state.extend(TrackState.born(ids, mean, cov, scores[dets],
+        self.state = self.state.extend(TrackState.born(ids, mean, cov, scores[dets], boxes[dets],
                                                        self.settings.min_hits <= 1))
         self.appearance.born(dets)
 

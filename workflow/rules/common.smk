@@ -6,6 +6,8 @@ from msdoas.settings import settings_json
 SEQUENCES = pipeline.sequences(config)
 UNIQUE_SEQUENCES = pipeline.unique_sequences(config)
 SEQUENCE_BY_NAME = {ref.name: ref for ref in SEQUENCES}
+VALIDATION_SEQUENCES = pipeline.validation_sequences(config)  # tracked only by `tune`
+DATASET_SEQUENCES = [ref for ref in SEQUENCES if ref not in VALIDATION_SEQUENCES]
 LEARNING_SEQUENCES = pipeline.learning_sequences(config)  # unique, with gt
 UNIQUE_BY_BASE = pipeline.by_base(LEARNING_SEQUENCES)
 CROPS = expand("results/crops/{seq}.parquet", seq=list(UNIQUE_BY_BASE))
@@ -18,5 +20,5 @@ PREVIEWS = expand("results/preview/{seq}.jpg",
 
 
 wildcard_constraints:
-    split="train|test",
+    split="train|test|val",
     base=r"SYN-\d+",

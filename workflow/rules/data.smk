@@ -27,11 +27,12 @@ if SYNTHETIC:
 
 
 rule dataset:
-    """Every sequence folder of the configured dataset (generated, or checked to exist)."""
+    """Every sequence folder of the configured dataset (generated, or checked to exist);
+    the tracker's validation sequences only where the tune target asks for them."""
     input:
-        [ref.seqinfo for ref in SEQUENCES],
-        [ref.gt for ref in SEQUENCES if SYNTHETIC or os.path.exists(ref.gt)],
-        [ref.det for ref in SEQUENCES if SYNTHETIC or os.path.exists(ref.det)],
+        [ref.seqinfo for ref in DATASET_SEQUENCES],
+        [ref.gt for ref in DATASET_SEQUENCES if SYNTHETIC or os.path.exists(ref.gt)],
+        [ref.det for ref in DATASET_SEQUENCES if SYNTHETIC or os.path.exists(ref.det)],
 
 
 def preview_inputs(wildcards):

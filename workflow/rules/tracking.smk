@@ -10,6 +10,8 @@ from msdoas.mot import preferred_detector
 
 TRACKED = {ref.name: ref for ref in pipeline.tracked_sequences(config)}
 TRACKED_BY_BASE = pipeline.group_by_base(TRACKED.values())
+# Sequences whose detections are embedded: the tracked ones and the tune target's.
+EMBEDDED_BY_BASE = pipeline.group_by_base([*TRACKED.values(), *VALIDATION_SEQUENCES])
 VARIANTS = config["tracker"]["variants"]
 TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
 OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
@@ -27,7 +29,7 @@ if TRACKED:
 
 wildcard_constraints:
     variant="|".join(VARIANTS),
-    tracked_base="|".join(re.escape(b) for b in TRACKED_BY_BASE) or "^$",
+    tracked_base="|".join(re.escape(b) for b in EMBEDDED_BY_BASE) or "^$",
 
 
 def tracking_inputs(wildcards):
@@ -52,15 +54,15 @@ rule embed_detections:
     """Features of every detection of one sequence's detector copies (frames decoded once)."""
     input:
         model="results/embedding/model.pt",
-        seqinfo=lambda w: [ref.seqinfo for ref in TRACKED_BY_BASE[w.tracked_base]],
-        det=lambda w: [ref.det for ref in TRACKED_BY_BASE[w.tracked_base]],
+        seqinfo=lambda w: [ref.seqinfo for ref in EMBEDDED_BY_BASE[w.tracked_base]],
+        det=lambda w: [ref.det for ref in EMBEDDED_BY_BASE[w.tracked_base]],
     output:
         directory("results/detections/{tracked_base}"),
     params:
         code=code_version("embed-detections"),
-        dirs=lambda w: [ref.path for ref in TRACKED_BY_BASE[w.tracked_base]],
+        dirs=lambda w: [ref.path for ref in EMBEDDED_BY_BASE[w.tracked_base]],
         out=lambda w, output: [f"{output[0]}/{ref.name}.parquet"
-                               for ref in TRACKED_BY_BASE[w.tracked_base]],
+                               for ref in EMBEDDED_BY_BASE[w.tracked_base]],
         settings=settings_json(config, "embed-detections"),
         device=config["device"],
     threads: 1
@@ -88,7 +90,8 @@ rule track:
     params:
         code=code_version("track"),
         sequence_dir=lambda w: TRACKED[w.seq].path,
-        settings=lambda w: settings_json(config, "track", sequence=TRACKED[w.seq].name),
+        settings=lambda w: settings_json(config, "track", sequence=TRACKED[w.seq].name,
+                                         variant=w.variant),
         options=tracking_options,
     threads: 1
     resources:

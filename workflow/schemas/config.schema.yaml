@@ -41,6 +41,7 @@ properties:
     properties:
       train_sequences: {description: Sequences in train/., type: integer, minimum: 1, maximum: 99}
       test_sequences: {description: Sequences in test/., type: integer, minimum: 0, maximum: 99}
+      val_sequences: {description: "Sequences in val/, numbered after test/: people no model learns from, tracked only to choose the tracker's settings (the tune target); default 3.", type: integer, minimum: 0, maximum: 99}
       frames:
         description: "[min, max] frames per sequence (each sequence draws its length)."
         type: array
@@ -274,5 +275,28 @@ properties:
       min_hits: {description: Consecutive matches before a track is reported., type: integer, minimum: 1}
       max_age: {description: Frames a lost track is kept., type: integer, minimum: 0}
       gating: {description: Kalman chi-square gating of first-stage pairs., type: boolean}
+      report_box: {description: "What a matched track reports: its matched detection's box (detection), or the Kalman-corrected box (kalman); default detection.", enum: [detection, kalman]}
+      coast_frames: {description: "Frames a lost confirmed track is still reported, at its Kalman prediction (0: only tracks matched in the frame).", type: integer, minimum: 0}
+      reid: {description: "Re-identify lost tracks by appearance alone, outside the Kalman gate (appearance variants); default true.", type: boolean}
+      reid_similarity: {description: "Smallest DoAS of a re-identification; default 0.9.", type: number, minimum: 0, maximum: 1}
+      reid_radius: {description: "Largest distance of a re-identified detection's centre from a lost track's prediction, in track heights; default 2.", type: number, exclusiveMinimum: 0}
+      variant_settings:
+        description: "Per-variant values of the association keys over the ones above (the tune target writes its winners as this, results/tuning/best.yaml)."
+        type: object
+        additionalProperties: false
+        properties:
+          # each: the association keys above (msdoas.config.load_schema fills them in)
+          msdoas: {description: "The msdoas variant's own values."}
+          ssdoas: {description: "The ssdoas variant's own values."}
+          motion: {description: "The motion variant's own values."}
       bf16: {description: "The MS-DoAS head's LSTM over all tracks in bf16: auto (where the CPU has it natively), true, false.", enum: [auto, true, false]}
       overlay_frames: {description: Frames of the overlay video., type: integer, minimum: 1}
+  tuning:
+    description: "The tune target: tracker settings tried on the validation sequences (results/tuning/)."
+    type: object
+    additionalProperties: false
+    properties:
+      grid:
+        description: "Values to try per association key (any key of tracker.variant_settings), one key at a time from the configured settings."
+        type: object
+      rounds: {description: "Coordinate-descent passes over the grid (a pass that changes nothing ends it).", type: integer, minimum: 1, maximum: 10}

@@ -1,0 +1,207 @@
+"""Choosing the tracker's settings on validation sequences (the ``tune`` target).
+
+The train sequences' people trained the embedding and the heads, so settings chosen on them
+would over-trust appearance; the test sequences are never looked at. :func:`tune_tracker`
+tracks the validation sequences (the synthetic ``val/`` folder: people no model learnt
+from) with one variant, changing one ``tuning.grid`` key at a time from the configured
+settings (coordinate descent, ``tuning.rounds`` passes; a value is kept only where it raises
+HOTA, IDF1 breaking ties) and writes every setting tried with its scores. Every variant gets
+the same grid and the same budget, but for the keys it does not read (motion only reads no
+appearance key), so msdoas is not the only one tuned.
+
+``results/tuning/<variant>.csv``, one row per setting tried, in the order tried:
+``variant`` (string), ``trial`` (int: 0 is the configured settings), ``round`` (int),
+``key`` and ``value`` (string: the key changed from the best so far and its value; empty
+for trial 0), ``settings`` (string: JSON of every grid key's value), ``HOTA``, ``IDF1``,
+``MOTA``, ``DetA``, ``AssA`` (float, fractions), ``IDsw`` (int), ``seconds`` (float) and
+``chosen`` (bool: the winner, one row). :func:`tuning_table` joins them into
+``results/tuning/tracker.csv`` (same columns) and writes the winners as the config
+snippet ``results/tuning/best.yaml`` (``tracker.variant_settings``) and a Markdown table.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from msdoas.atomic import atomic_path, write_text_atomic
+from msdoas.config import StageSettings
+from msdoas.errors import MsdoasError
+
+log = logging.getLogger(__name__)
+
+#: tracker keys only the appearance variants read: not tuned for motion
+APPEARANCE_KEYS = ("appearance_weight", "reid", "reid_similarity", "reid_radius")
+SCORES = ("HOTA", "IDF1", "MOTA", "DetA", "AssA", "IDsw")
+
+
+@dataclass(frozen=True)
+class TuneSettings(StageSettings):
+    """One tune job: each validation sequence's configured track settings (by folder name),
+    the grid of values per tracker key, and the number of coordinate-descent rounds."""
+
+    sequences: dict[str, dict[str, Any]] = field(default_factory=dict)
+    grid: dict[str, list] = field(default_factory=dict)
+    rounds: int = 2
+
+    def grid_for(self, variant: str) -> dict[str, list]:
+        """The grid keys ``variant`` reads (motion: none of :data:`APPEARANCE_KEYS`)."""
+        from msdoas.tracking.appearance import MOTION
+        return {k: list(v) for k, v in self.grid.items()
+                if not (variant == MOTION and k in APPEARANCE_KEYS)}
+
+
+@dataclass
+class _Validation:
+    """The validation sequences, read once: gt, kept detections and their features."""
+
+    names: list[str]
+    gt: list[pd.DataFrame]
+    det: list[pd.DataFrame]
+    features: list[np.ndarray | None]
+    frames: list[int]
+
+
+def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant: str,
+          settings: TuneSettings) -> _Validation:
+    from msdoas import mot
+    from msdoas.features import read_detection_features
+    from msdoas.tracking.appearance import MOTION
+    data = _Validation([], [], [], [], [])
+    for k, folder in enumerate(sequence_dirs):
+        seq = mot.load_sequence(folder)
+        if not seq.has_gt:
+            raise MsdoasError(f"{folder}: a validation sequence needs gt/gt.txt to score it")
+        if seq.name not in settings.sequences:
+            raise MsdoasError(f"--settings names no track settings for {seq.name}")
+        det = seq.read_det()
+        keep = det["score"].to_numpy() >= settings.sequences[seq.name]["low_score"]
+        features = None
+        if variant != MOTION:
+            features = read_detection_features(features_files[k], det)[keep]
+        data.names.append(seq.name)
+        data.gt.append(seq.read_gt())
+        data.det.append(det[keep].reset_index(drop=True))
+        data.features.append(features)
+        data.frames.append(seq.info.seq_length)
+    return data
+
+
+def _score(data: _Validation, variant: str, settings: TuneSettings, trial: dict[str, Any],
+           head) -> dict[str, float]:
+    """Track every validation sequence with ``trial`` over the configured settings."""
+    from msdoas.metrics import mot_summary
+    from msdoas.tracking.run import track_detections
+    from msdoas.tracking.tracker import Tracker, TrackerSettings
+    pairs = {}
+    for k, name in enumerate(data.names):
+        tracker_settings = TrackerSettings.from_config({**settings.sequences[name], **trial})
+        tracker = Tracker(tracker_settings, variant, head)
+        results = track_detections(tracker, data.det[k], data.features[k], data.frames[k])
+        pairs[name] = (data.gt[k], results)
+    overall = mot_summary(pairs).loc["OVERALL"]
+    return {key: float(overall[key]) for key in SCORES}
+
+
+def _better(scores: dict[str, float], best: dict[str, float]) -> bool:
+    return (scores["HOTA"], scores["IDF1"]) > (best["HOTA"], best["IDF1"])
+
+
+def _descend(evaluate, start: dict[str, Any], grid: dict[str, list], rounds: int
+             ) -> tuple[list[dict], dict[str, Any]]:
+    """Coordinate descent from ``start`` over ``grid``; every trial's row, and the best."""
+    rows: list[dict] = []
+    tried: dict[str, dict] = {}
+
+    def trial(settings: dict[str, Any], round_: int, key: str, value: Any) -> dict:
+        text = json.dumps(settings, sort_keys=True)
+        if text not in tried:
+            started = time.perf_counter()
+            scores = evaluate(settings)
+            tried[text] = {"trial": len(rows), "round": round_, "key": key,
+                           "value": "" if key == "" else json.dumps(value),
+                           "settings": text, **scores,
+                           "seconds": time.perf_counter() - started}
+            rows.append(tried[text])
+            log.info("trial %d %s=%s: HOTA %.4f IDF1 %.4f IDsw %d", len(rows) - 1, key,
+                     value, scores["HOTA"], scores["IDF1"], scores["IDsw"])
+        return tried[text]
+
+    best_settings = dict(start)
+    best = trial(best_settings, 0, "", None)
+    for round_ in range(1, rounds + 1):
+        changed = False
+        for key, values in grid.items():
+            for value in values:
+                row = trial({**best_settings, key: value}, round_, key, value)
+                if _better(row, best):
+                    best, best_settings, changed = row, {**best_settings, key: value}, True
+        if not changed:
+            break
+    return rows, best_settings
+
+
+def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings, out: Path,
+                 features_files: list[Path] | None = None, head_file: Path | None = None
+                 ) -> pd.DataFrame:
+    """Stage tune: one variant's settings tried on the validation sequences (module doc)."""
+    from msdoas.tracking.appearance import MOTION, MULTI_SHOT
+    if not sequence_dirs:
+        raise MsdoasError("no validation sequences to tune on: the synthetic default has "
+                          "them in val/ (synth.val_sequences); a real root has none yet")
+    if variant != MOTION and (features_files is None
+                              or len(features_files) != len(sequence_dirs)):
+        raise MsdoasError("give one --detections file per --sequence-dirs entry")
+    head = None
+    if variant == MULTI_SHOT:
+        if head_file is None:
+            raise MsdoasError("the msdoas variant needs --head (an MS-DoAS head file)")
+        from msdoas.head import load_head
+        head = load_head(head_file)
+    data = _load(sequence_dirs, features_files, variant, settings)
+    grid = settings.grid_for(variant)
+    configured = settings.sequences[data.names[0]]
+    start = {key: configured[key] for key in grid}
+    rows, best = _descend(lambda trial: _score(data, variant, settings, trial, head),
+                          start, grid, settings.rounds)
+    table = pd.DataFrame(rows)
+    table.insert(0, "variant", variant)
+    table["IDsw"] = table["IDsw"].astype(np.int64)
+    table["chosen"] = table["settings"] == json.dumps(best, sort_keys=True)
+    with atomic_path(out) as tmp:
+        table.to_csv(tmp, index=False)
+    log.info("%s: best of %d trials %s", variant, len(table), best)
+    return table
+
+
+def tuning_table(tables: list[Path], out_csv: Path, out_md: Path, out_yaml: Path
+                 ) -> pd.DataFrame:
+    """Stage tuning-table: every variant's trials in one CSV, the winners as a Markdown
+    table and as the ``tracker.variant_settings`` config snippet."""
+    import yaml
+    table = pd.concat([pd.read_csv(path, keep_default_na=False) for path in tables],
+                      ignore_index=True)
+    with atomic_path(out_csv) as tmp:
+        table.to_csv(tmp, index=False)
+    chosen = table[table["chosen"].astype(str) == "True"]
+    winners = {row.variant: json.loads(row.settings) for row in chosen.itertuples()}
+    write_text_atomic(out_yaml, "# the tune target's winners (results/tuning/tracker.csv):\n"
+                      + yaml.safe_dump({"tracker": {"variant_settings": winners}},
+                                       sort_keys=True))
+    lines = ["# Tracker settings chosen on the validation sequences", "",
+             "| variant | trials | HOTA | IDF1 | MOTA | IDsw | settings |",
+             "|---|---|---|---|---|---|---|"]
+    for row in chosen.itertuples():
+        trials = int((table["variant"] == row.variant).sum())
+        lines.append(f"| {row.variant} | {trials} | {100 * row.HOTA:.1f} | "
+                     f"{100 * row.IDF1:.1f} | {100 * row.MOTA:.1f} | {row.IDsw} | "
+                     f"`{row.settings}` |")
+    write_text_atomic(out_md, "\n".join(lines) + "\n")
+    return table

@@ -1,0 +1,117 @@
+"""Tracker tuning on validation sequences: the coordinate descent, a real tune job on a
+tiny sequence, and the table and config snippet of the winners."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from msdoas import mot
+from msdoas.config import load_config, validate_config
+from msdoas.errors import MsdoasError
+from msdoas.tuning import TuneSettings, _descend, tune_tracker, tuning_table
+
+
+def _fake_scores(settings: dict) -> dict:
+    """A HOTA that peaks at a=2, b='y' (IDF1 breaks the tie between b='y' and b='z')."""
+    hota = 0.5 - 0.1 * abs(settings["a"] - 2) + (0.05 if settings["b"] in "yz" else 0.0)
+    idf1 = 0.6 if settings["b"] == "y" else 0.5
+    return {"HOTA": hota, "IDF1": idf1, "MOTA": 0.0, "DetA": 0.0, "AssA": 0.0, "IDsw": 0}
+
+
+def test_coordinate_descent_finds_the_best_and_records_every_trial_once():
+    calls = []
+
+    def evaluate(settings):
+        calls.append(dict(settings))
+        return _fake_scores(settings)
+
+    rows, best = _descend(evaluate, {"a": 0, "b": "x"}, {"a": [0, 1, 2, 3], "b": ["x", "y", "z"]},
+                          rounds=3)
+    assert best == {"a": 2, "b": "y"}
+    assert len(calls) == len({json.dumps(c, sort_keys=True) for c in calls})  # no repeats
+    assert [r["trial"] for r in rows] == list(range(len(rows)))
+    assert rows[0]["key"] == "" and json.loads(rows[0]["settings"]) == {"a": 0, "b": "x"}
+    assert max(r["round"] for r in rows) == 2  # round 2 changed nothing: no round 3
+
+
+def test_a_value_is_kept_only_where_it_raises_hota():
+    rows, best = _descend(_fake_scores, {"a": 2, "b": "y"}, {"a": [1, 3], "b": ["x"]}, 2)
+    assert best == {"a": 2, "b": "y"} and len(rows) == 4
+
+
+def _walk_sequence(root, name: str = "WALK") -> "mot.Sequence":
+    """Two people crossing, with gt and det (the det misses one of them for 3 frames)."""
+    folder = root / name
+    (folder / "det").mkdir(parents=True)
+    (folder / "gt").mkdir()
+    mot.write_seqinfo(folder / "seqinfo.ini", mot.SeqInfo(name, "img1", 25, 40, 640, 480,
+                                                          ".jpg"))
+    gt, det = [], []
+    for f in range(1, 41):
+        for ident, (x0, vx) in enumerate([(50, 6), (400, -5)], start=1):
+            x = x0 + vx * f
+            gt.append(f"{f},{ident},{x},200,40,100,1,1,1.0")
+            if not (ident == 2 and 20 <= f <= 22):
+                det.append(f"{f},-1,{x + 1},201,40,100,0.9")
+    (folder / "gt" / "gt.txt").write_text("\n".join(gt) + "\n")
+    (folder / "det" / "det.txt").write_text("\n".join(det) + "\n")
+    return folder
+
+
+def test_tune_tracker_writes_every_trial_and_one_winner(tmp_path):
+    folder = _walk_sequence(tmp_path)
+    settings = TuneSettings(sequences={"WALK": {"low_score": 0.1, "high_score": 0.5,
+                                                "min_hits": 3, "coast_frames": 0}},
+                            grid={"min_hits": [1, 3], "coast_frames": [0, 3],
+                                  "appearance_weight": [0.2]}, rounds=2)
+    out = tmp_path / "motion.csv"
+    table = tune_tracker([folder], "motion", settings, out)
+    written = pd.read_csv(out)
+    assert list(written["trial"]) == list(range(len(written)))
+    assert written["chosen"].sum() == 1 and (written["variant"] == "motion").all()
+    assert "appearance_weight" not in set(written["key"].dropna())  # motion reads none
+    chosen = json.loads(written.loc[written["chosen"], "settings"].iloc[0])
+    assert chosen["coast_frames"] == 3  # the gap of 3 frames is covered: fewer FN
+    assert written.loc[written["chosen"], "HOTA"].iloc[0] == written["HOTA"].max()
+    assert table["IDsw"].dtype == np.int64
+
+
+def test_tune_tracker_refuses_what_it_cannot_score(tmp_path):
+    folder = _walk_sequence(tmp_path)
+    settings = TuneSettings(sequences={"WALK": {"low_score": 0.1}}, grid={"max_age": [5]})
+    with pytest.raises(MsdoasError, match="no validation sequences"):
+        tune_tracker([], "motion", settings, tmp_path / "x.csv")
+    with pytest.raises(MsdoasError, match="one --detections file per"):
+        tune_tracker([folder], "ssdoas", settings, tmp_path / "x.csv")
+    with pytest.raises(MsdoasError, match="needs --head"):
+        tune_tracker([folder], "msdoas", settings, tmp_path / "x.csv", [tmp_path / "f"])
+    (folder / "gt" / "gt.txt").unlink()
+    with pytest.raises(MsdoasError, match="needs gt"):
+        tune_tracker([folder], "motion", settings, tmp_path / "x.csv")
+
+
+def test_tuning_table_joins_the_variants_and_writes_a_valid_config_snippet(tmp_path):
+    paths = []
+    for variant, winner in (("motion", {"max_cost": 0.8}), ("ssdoas", {"max_cost": 0.6})):
+        rows = [{"variant": variant, "trial": k, "round": k, "key": "" if k == 0 else "max_cost",
+                 "value": "" if k == 0 else "0.8", "settings": json.dumps(s), "HOTA": h,
+                 "IDF1": 0.5, "MOTA": 0.4, "DetA": 0.4, "AssA": 0.5, "IDsw": 10, "seconds": 1.0,
+                 "chosen": s == winner}
+                for k, (s, h) in enumerate([({"max_cost": 0.7}, 0.4), (winner, 0.45)])]
+        paths.append(tmp_path / f"{variant}.csv")
+        pd.DataFrame(rows).to_csv(paths[-1], index=False)
+    out = tmp_path / "tracker.csv"
+    table = tuning_table(paths, out, tmp_path / "tracker.md", tmp_path / "best.yaml")
+    assert len(table) == 4 and set(pd.read_csv(out)["variant"]) == {"motion", "ssdoas"}
+    best = yaml.safe_load((tmp_path / "best.yaml").read_text())
+    assert best == {"tracker": {"variant_settings": {"motion": {"max_cost": 0.8},
+                                                     "ssdoas": {"max_cost": 0.6}}}}
+    config = load_config()
+    config["tracker"].update(best["tracker"])
+    validate_config(config)  # the snippet pastes into config.yaml as it is
+    assert "| motion | 2 | 45.0 |" in (tmp_path / "tracker.md").read_text()
