@@ -106,6 +106,8 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   min_iou: 0.1           # and IoU >= min_iou (plus the Kalman gate)
   iou_threshold: 0.5     # second stage (low-score detections): IoU only
   min_hits: 3            # consecutive matches before a track is reported
+  tentative_iou: 0.3     # tracks not yet confirmed match the detections the confirmed ones
+                         # left, by IoU >= tentative_iou (as BoT-SORT's unconfirmed stage)
   max_age: 30            # frames a lost track is kept
   gating: true           # forbid pairs outside the Kalman chi-square 95% gate
   report_box: detection  # a matched track reports its detection's box (or kalman: the
@@ -118,11 +120,11 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   variant_settings:      # per-variant values of the keys above: the tune target's winners
                          # (results/tuning/best.yaml, chosen on the val/ sequences from
                          # the values above; README: Tracking)
-    msdoas: {appearance_weight: 0.5, coast_frames: 5, max_age: 60, max_cost: 0.7,
-             min_hits: 2, reid_similarity: 0.9}
+    msdoas: {appearance_weight: 0.3, coast_frames: 5, max_age: 60, max_cost: 0.7,
+             min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
     ssdoas: {appearance_weight: 0.3, coast_frames: 5, max_age: 60, max_cost: 0.7,
-             min_hits: 2, reid_similarity: 0.8}
-    motion: {coast_frames: 5, max_age: 60, max_cost: 0.7, min_hits: 2}
+             min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.3}
+    motion: {coast_frames: 5, max_age: 60, max_cost: 0.7, min_hits: 2, tentative_iou: 0.5}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
 
@@ -134,5 +136,6 @@ tuning:                  # snakemake --cores 2 tune: settings tried on the valid
     min_hits: [2, 3]
     max_age: [30, 60]
     coast_frames: [0, 2, 5, 8]
+    tentative_iou: [0.3, 0.5]
     reid_similarity: [0.8, 0.9, 0.95]
   rounds: 2

@@ -13,8 +13,8 @@ appearance key), so msdoas is not the only one tuned.
 ``variant`` (string), ``trial`` (int: 0 is the configured settings), ``round`` (int),
 ``key`` and ``value`` (string: the key changed from the best so far and its value; empty
 for trial 0), ``settings`` (string: JSON of every grid key's value), ``HOTA``, ``IDF1``,
-``MOTA``, ``DetA``, ``AssA`` (float, fractions), ``IDsw`` (int), ``seconds`` (float) and
-``chosen`` (bool: the winner, one row). :func:`tuning_table` joins them into
+``MOTA``, ``DetA``, ``AssA`` (float, fractions), ``IDsw`` (int) and ``chosen`` (bool: the
+winner, one row); each trial's time is in the log, so that a rerun writes the same bytes. :func:`tuning_table` joins them into
 ``results/tuning/tracker.csv`` (same columns) and writes the winners as the config
 snippet ``results/tuning/best.yaml`` (``tracker.variant_settings``) and a Markdown table.
 """
@@ -127,11 +127,12 @@ def _descend(evaluate, start: dict[str, Any], grid: dict[str, list], rounds: int
             scores = evaluate(settings)
             tried[text] = {"trial": len(rows), "round": round_, "key": key,
                            "value": "" if key == "" else json.dumps(value),
-                           "settings": text, **scores,
-                           "seconds": time.perf_counter() - started}
+                           "settings": text, **scores}
             rows.append(tried[text])
-            log.info("trial %d %s=%s: HOTA %.4f IDF1 %.4f IDsw %d", len(rows) - 1, key,
-                     value, scores["HOTA"], scores["IDF1"], scores["IDsw"])
+            log.info("trial %d %s: HOTA %.4f IDF1 %.4f IDsw %d (%.1f s)", len(rows) - 1,
+                     f"{key}={value}" if key else "(the configured settings)",
+                     scores["HOTA"], scores["IDF1"], scores["IDsw"],
+                     time.perf_counter() - started)
         return tried[text]
 
     best_settings = dict(start)
@@ -167,8 +168,9 @@ def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings
         head = load_head(head_file)
     data = _load(sequence_dirs, features_files, variant, settings)
     grid = settings.grid_for(variant)
-    configured = settings.sequences[data.names[0]]
-    start = {key: configured[key] for key in grid}
+    from msdoas.tracking.tracker import TrackerSettings
+    configured = TrackerSettings.from_config(settings.sequences[data.names[0]])
+    start = {key: getattr(configured, key) for key in grid}  # a key left out: its default
     rows, best = _descend(lambda trial: _score(data, variant, settings, trial, head),
                           start, grid, settings.rounds)
     table = pd.DataFrame(rows)

@@ -3,6 +3,7 @@ seed: 3
 synth:
   train_sequences: 2
   test_sequences: 1
+  val_sequences: 1
   frames: [30, 40]
   people: [6, 8]
   image_size: [320, 180]
@@ -78,3 +79,9 @@ tracker:
   max_age: 30
   gating: true
   overlay_frames: 20
+
+tuning:
+  grid:
+    min_hits: [2, 3]
+    coast_frames: [0, 5]
+  rounds: 1

@@ -160,6 +160,15 @@ def test_a_lost_track_is_reported_at_its_prediction_for_coast_frames_only():
     # Moved on as predicted (the velocity estimate still growing towards 5 px a frame).
     assert 20.0 < coasted[0][0][1][0] < coasted[1][0][1][0] < 30.0
     assert len(tracker.state) == 1  # still kept (max_age), only no longer reported
+    # A shrinking person: the coasted prediction's height would go below a pixel; it is
+    # not reported (a box must have a positive size), the track lives on.
+    shrinking = Tracker(TrackerSettings(min_hits=1, coast_frames=10, max_age=20), "motion")
+    for h in np.arange(60.0, 10.0, -4.0):  # 4 px smaller every frame
+        shrinking.update(np.array([[10.0, 10, 0.4 * h, h]]), np.array([0.9]))
+    coasted = [shrinking.update(np.zeros((0, 4)), np.zeros(0)) for _ in range(10)]
+    assert [len(frame) for frame in coasted] == [1, 1] + [0] * 8
+    assert all((box[2:] >= 1.0).all() for frame in coasted for _, box, _ in frame)
+    assert len(shrinking.state) == 1
 
 
 def test_report_box_detection_gives_the_matched_box_kalman_the_filtered_one():
@@ -183,6 +192,19 @@ def test_empty_frames_age_and_end_tracks():
         assert tracker.update(np.zeros((0, 4)), np.zeros(0)) == []
     assert len(tracker.state) == 0 and tracker.state.ids.tolist() == []
     assert [t for t, _, _ in tracker.update(box, np.array([0.9]))] == [2]
+
+
+def test_a_tentative_track_never_takes_a_confirmed_tracks_detection():
+    """Track 1 is confirmed; track 2 is born next to it. The one detection of the next frame
+    overlaps track 2 more (IoU 0.9 against 0.6), but the confirmed track is matched first."""
+    tracker = Tracker(TrackerSettings(min_hits=3, coast_frames=0), "motion")
+    for _ in range(3):
+        tracker.update(np.array([[10.0, 10, 20, 50]]), np.array([0.9]))
+    tracker.update(np.array([[10.0, 10, 20, 50], [16.0, 10, 20, 50]]), np.array([0.9, 0.9]))
+    assert tracker.state.ids.tolist() == [1, 2] and not tracker.state.confirmed[1]
+    out = tracker.update(np.array([[15.0, 10, 20, 50]]), np.array([0.9]))
+    assert [t for t, _, _ in out] == [1]
+    assert tracker.state.ids.tolist() == [1]  # the tentative track missed: it ends
 
 
 def test_low_score_detections_only_continue_tracks():

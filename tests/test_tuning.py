@@ -100,7 +100,7 @@ def test_tuning_table_joins_the_variants_and_writes_a_valid_config_snippet(tmp_p
     for variant, winner in (("motion", {"max_cost": 0.8}), ("ssdoas", {"max_cost": 0.6})):
         rows = [{"variant": variant, "trial": k, "round": k, "key": "" if k == 0 else "max_cost",
                  "value": "" if k == 0 else "0.8", "settings": json.dumps(s), "HOTA": h,
-                 "IDF1": 0.5, "MOTA": 0.4, "DetA": 0.4, "AssA": 0.5, "IDsw": 10, "seconds": 1.0,
+                 "IDF1": 0.5, "MOTA": 0.4, "DetA": 0.4, "AssA": 0.5, "IDsw": 10,
                  "chosen": s == winner}
                 for k, (s, h) in enumerate([({"max_cost": 0.7}, 0.4), (winner, 0.45)])]
         paths.append(tmp_path / f"{variant}.csv")

@@ -40,6 +40,14 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
                       "all": 1}, out.stdout[-2000:]
 
 
+def test_tune_tracks_only_the_validation_sequences(tmp_path):
+    counts = job_counts(snakemake(tmp_path, "-n", "tune").stdout)
+    assert counts["synth_sequence"] == 17  # the 14 the heads learn from, and val/'s 3
+    assert counts["embed_detections"] == 3  # SYN-15..17 only: nothing of test/
+    assert counts["tune_tracker"] == 3 and counts["tuning_table"] == 1
+    assert "track" not in counts and "mot_metrics" not in counts
+
+
 def test_one_roc_target_builds_only_its_chain(tmp_path):
     out = snakemake(tmp_path, "-n", "results/roc/TR4_TS5.csv")
     assert job_counts(out.stdout) == {"synth_sequence": 14, "crops": 14, "identity_split": 1,
@@ -145,9 +153,12 @@ def test_small_run_then_incremental_rebuilds(small_run):
     assert dry_run_with("head", "per_set", {"TR5": {"epochs": 2}}) == {
         **one_head, "train_reference_head": 1, "evaluate_head": 10, "track": 3,
         "mot_metrics": 1, **tracking}
-    # A tracker setting reruns only tracking and its metrics.
+    # A tracker setting reruns only tracking and its metrics; a variant's own setting
+    # only that variant's track jobs.
     assert dry_run_with("tracker", "max_age", 10) == {"track": 9, "mot_metrics": 3,
                                                       **tracking}
+    assert dry_run_with("tracker", "variant_settings", {"motion": {"max_cost": 0.8}}) == {
+        "track": 3, "mot_metrics": 1, **tracking}
     # Each job's settings are only what it reads (msdoas.settings): the overlay's frames
     # rerun the overlay alone.
     assert dry_run_with("tracker", "overlay_frames", 10) == {"tracking_overlay": 1,
@@ -200,6 +211,28 @@ def test_small_run_then_incremental_rebuilds(small_run):
     seeded = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG),
                        "--config", "seed=4")
     assert job_counts(seeded.stdout)["synth_sequence"] == 3
+
+
+def test_tune_runs_on_the_small_run_and_its_winners_paste_into_the_config(small_run,
+                                                                        tmp_path):
+    shutil.copytree(small_run / "results", tmp_path / "results", symlinks=True)
+    snakemake(tmp_path, "tune", "--configfile", str(SMALL_CONFIG))
+    table = pd.read_csv(tmp_path / "results" / "tuning" / "tracker.csv",
+                        keep_default_na=False)
+    assert set(table["variant"]) == {"msdoas", "ssdoas", "motion"}
+    assert (table.groupby("variant")["chosen"].sum() == 1).all()
+    assert (table.groupby("variant").size() == 3).all()  # the start, one other min_hits, one other coast
+    best = yaml.safe_load((tmp_path / "results" / "tuning" / "best.yaml").read_text())
+    edited = yaml.safe_load(SMALL_CONFIG.read_text())
+    edited["tracker"].update(best["tracker"])
+    (tmp_path / "tuned.yaml").write_text(yaml.safe_dump(edited))
+    rerun = job_counts(snakemake(tmp_path, "-n", "tune", "all", "--configfile",
+                                 str(tmp_path / "tuned.yaml")).stdout)
+    # The winners change track jobs (only those whose variant's settings changed), never
+    # the search: tune starts from the shared settings.
+    assert "tune_tracker" not in rerun and "track" in rerun
+    log = (tmp_path / "results" / "logs" / "tuning" / "msdoas.log").read_text()
+    assert "trial 0 (the configured settings)" in log
 
 
 def test_nested_command_line_overrides_reach_the_jobs(tmp_path):

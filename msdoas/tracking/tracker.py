@@ -36,6 +36,7 @@ class TrackerSettings(StageSettings):
     min_iou: float = 0.1
     iou_threshold: float = 0.5
     min_hits: int = 3
+    tentative_iou: float = 0.3
     max_age: int = 30
     gating: bool = True
     report_box: str = "detection"
@@ -55,6 +56,7 @@ class TrackerSettings(StageSettings):
 #: what a matched track reports: its matched detection's box, or the Kalman-corrected box
 #: (which lags a detection it was matched to at a low IoU: half of the FP on validation)
 REPORT_BOXES = ("detection", "kalman")
+MIN_COASTED_SIZE = 1.0  # pixels: the smallest width and height a coasted box is reported at
 
 
 
@@ -106,39 +108,63 @@ class Tracker:
         low = np.flatnonzero((scores >= s.low_score) & (scores < s.high_score))
         measured = xywh_to_xyah(boxes)
         overlaps = iou(xyah_to_xywh(self.state.mean), boxes)  # both stages' IoU in one go
-        # 2. First stage: high-score detections by appearance and motion, inside the gate.
+        # 2. First stage: confirmed tracks (lost ones too) against the high-score
+        #    detections, by appearance and motion, inside the gate.
         feasible = self._feasible(overlaps[:, high], measured[high], projected_cov)
+        feasible[~self.state.confirmed] = False
         cost = self._first_stage_cost(feasible, overlaps[:, high], high)
         rows, cols, left_tracks, left_high = assign(np.where(feasible, cost, np.inf),
                                                     s.max_cost)
-        # 3. Second stage: leftover tracks against low-score detections, by IoU only.
+        # 3. Tentative tracks against the high-score detections left, by IoU only: a track
+        #    not yet confirmed never takes a confirmed track's detection.
+        new_rows, new_dets, left_tracks, missed, left_high = self._tentative_stage(
+            overlaps, left_tracks, high[left_high])
+        # 4. Second stage: confirmed tracks left against low-score detections, by IoU only.
         low_rows, low_dets, still_left = self._second_stage(overlaps, left_tracks, low)
-        # 4. Re-identification: lost tracks against the high-score detections still left,
+        # 5. Re-identification: lost tracks against the high-score detections still left,
         #    by appearance alone, within reid_radius track heights of the prediction.
         reid_rows, reid_dets, still_left, left_high = self._reidentify(
-            still_left, high[left_high], measured)
-        rows = np.concatenate([rows, low_rows, reid_rows])
-        dets = np.concatenate([high[cols], low_dets, reid_dets])
-        # 5. Correct the matched tracks; births from unmatched high-score detections.
+            still_left, left_high, measured)
+        rows = np.concatenate([rows, new_rows, low_rows, reid_rows])
+        dets = np.concatenate([high[cols], new_dets, low_dets, reid_dets])
+        # 6. Correct the matched tracks; births from unmatched high-score detections.
         if len(rows):
             self._hit(rows, dets, measured, projected_cov, scores, boxes)
         if len(left_high):
             self._births(left_high, measured, scores, boxes)
-        # 6. Age the unmatched tracks; end those lost too long (or tentative and missed).
-        self._age_and_prune(still_left)
-        # 7. Report the confirmed tracks matched now, and those lost for up to coast_frames
+        # 7. Age the unmatched tracks; end those lost too long (or tentative and missed).
+        self._age_and_prune(np.concatenate([still_left, missed]))
+        # 8. Report the confirmed tracks matched now, and those lost for up to coast_frames
         #    at their predicted boxes.
         return self._reported()
 
+    def _tentative_stage(self, overlaps: np.ndarray, tracks: np.ndarray,
+                         candidates: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Step 3 (as BoT-SORT's unconfirmed stage): the tentative ``tracks`` matched to the
+        detections ``candidates`` with IoU >= ``tentative_iou``. Returns their rows, their
+        detections, the confirmed tracks left, the tentative ones missed and the
+        candidates left."""
+        confirmed = self.state.confirmed[tracks]
+        tentative, none = tracks[~confirmed], np.zeros(0, np.intp)
+        if not (len(tentative) and len(candidates)):
+            return none, none, tracks[confirmed], tentative, candidates
+        rows, cols, left, _ = match_by_iou(overlaps[tentative][:, candidates],
+                                           self.settings.tentative_iou)
+        return (tentative[rows], candidates[cols], tracks[confirmed], tentative[left],
+                np.delete(candidates, cols))
+
     def _reported(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Step 7. A lost track is reported at its prediction for ``coast_frames``: the gt
+        """Step 8. A lost track is reported at its prediction for ``coast_frames``: the gt
         goes on through an occlusion, and most people come out of it where predicted."""
         s, state = self.settings, self.state
-        shown = state.confirmed & (state.since_update <= s.coast_frames)
+        shown = np.flatnonzero(state.confirmed & (state.since_update <= s.coast_frames))
         matched = state.since_update[shown] == 0
         boxes = xyah_to_xywh(state.mean[shown])
         if s.report_box == "detection":
             boxes[matched] = state.box[shown][matched]
+        # A prediction whose size the velocities drove under a pixel is no person's box.
+        sized = matched | (boxes[:, 2:] >= MIN_COASTED_SIZE).all(axis=1)
+        shown, boxes = shown[sized], boxes[sized]
         return state.ids[shown], boxes, state.score[shown]
 
     def _predict(self) -> np.ndarray | None:
@@ -182,7 +208,7 @@ class Tracker:
 
     def _reidentify(self, tracks: np.ndarray, candidates: np.ndarray, measured: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Step 4: confirmed tracks among ``tracks`` that missed a frame or more, matched
+        """Step 5: confirmed tracks among ``tracks`` that missed a frame or more, matched
         to the detections ``candidates`` whose DoAS reaches ``reid_similarity`` (most alike
         first), where the Kalman gate no longer covers them. Returns the matched rows, their
         detections, the tracks and candidates still left."""

@@ -76,8 +76,18 @@ rule tuning_table:
         " --out-md {output.md:q} --out-yaml {output.best:q} 2> {log:q}"
 
 
-rule tune:
-    """The tracker settings chosen on the validation sequences: results/tuning/best.yaml
-    (copy it into config.yaml's tracker.variant_settings to use them)."""
-    input:
-        rules.tuning_table.output,
+if VALIDATION_SEQUENCES:
+
+    rule tune:
+        """The tracker settings chosen on the validation sequences: results/tuning/best.yaml
+        (copy it into config.yaml's tracker.variant_settings to use them)."""
+        input:
+            rules.tuning_table.output,
+
+else:
+
+    rule tune:
+        """Nothing to tune on: say so instead of a missing-input error."""
+        shell:
+            "echo 'tune: no validation sequences: the synthetic default has them in val/"
+            " (synth.val_sequences); a real root has none yet' >&2; exit 1"

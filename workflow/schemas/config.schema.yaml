@@ -274,6 +274,7 @@ properties:
       iou_threshold: {description: Smallest IoU of a second-stage match., type: number, minimum: 0, maximum: 1}
       min_hits: {description: Consecutive matches before a track is reported., type: integer, minimum: 1}
       max_age: {description: Frames a lost track is kept., type: integer, minimum: 0}
+      tentative_iou: {description: "Smallest IoU of a tentative (not yet confirmed) track's match, among the high-score detections the confirmed tracks left; default 0.3.", type: number, minimum: 0, maximum: 1}
       gating: {description: Kalman chi-square gating of first-stage pairs., type: boolean}
       report_box: {description: "What a matched track reports: its matched detection's box (detection), or the Kalman-corrected box (kalman); default detection.", enum: [detection, kalman]}
       coast_frames: {description: "Frames a lost confirmed track is still reported, at its Kalman prediction (0: only tracks matched in the frame).", type: integer, minimum: 0}
