@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from msdoas.tracking.kalman import CHI2_95_4DOF
+
 
 def association_cost(similarity: np.ndarray | float, overlap: np.ndarray,
                      appearance_weight: float) -> np.ndarray:
@@ -33,6 +35,18 @@ def settled_pairs(feasible: np.ndarray, overlap: np.ndarray, appearance_weight: 
     return lone & (always | never)
 
 
+def feasible_pairs(overlap: np.ndarray, min_iou: float, gating_pairs=None) -> np.ndarray:
+    """(A, N) bool: pairs with IoU >= ``min_iou`` and, given ``gating_pairs(rows, cols)``
+    (the squared Mahalanobis distances of those pairs), inside the chi-square 95% gate;
+    the gate is computed only for the pairs the IoU leaves."""
+    feasible = overlap >= min_iou
+    if gating_pairs and feasible.any():
+        rows, cols = np.nonzero(feasible)
+        outside = gating_pairs(rows, cols) > CHI2_95_4DOF
+        feasible[rows[outside], cols[outside]] = False
+    return feasible
+
+
 def assign(cost: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                        np.ndarray]:
     """Minimum-cost one-to-one matches with ``cost <= max_cost`` (inf = forbidden), as index
@@ -57,6 +71,18 @@ def match_by_iou(overlap: np.ndarray, threshold: float) -> tuple[np.ndarray, np.
     return assign(np.where(overlap >= threshold, 1 - overlap, np.inf), 1 - threshold)
 
 
+def match_by_iou_among(overlaps: np.ndarray, tracks: np.ndarray, candidates: np.ndarray,
+                       threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                  np.ndarray]:
+    """:func:`match_by_iou` of the track rows ``tracks`` and the detections ``candidates``
+    of the frame's (A, N) ``overlaps``: the matched rows, their detections, the rows and
+    the detections left."""
+    if not (len(tracks) and len(candidates)):
+        return np.zeros(0, np.intp), np.zeros(0, np.intp), tracks, candidates
+    rows, cols, left, _ = match_by_iou(overlaps[tracks][:, candidates], threshold)
+    return tracks[rows], candidates[cols], tracks[left], np.delete(candidates, cols)
+
+
 #: a re-identified detection's height is within this ratio of the track's (either way)
 REID_HEIGHT_RATIO = 1.4
 
@@ -71,3 +97,29 @@ def reid_candidates(predicted: np.ndarray, measured: np.ndarray, radius: float) 
     ratio = measured[None, :, 3] / heights
     return ((distance <= radius * heights) & (ratio < REID_HEIGHT_RATIO)
             & (ratio > 1 / REID_HEIGHT_RATIO))
+
+
+def reidentify(state, similarity, tracks: np.ndarray, candidates: np.ndarray,
+               measured: np.ndarray, radius: float, min_similarity: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The confirmed tracks among ``tracks`` that missed a frame or more (rows of the
+    tracker's :class:`~msdoas.tracking.state.TrackState` ``state``), matched to the
+    detections ``candidates`` (measured as (cx, cy, a, h)) that are :func:`reid_candidates`
+    and whose ``similarity(feasible, candidates)`` (the appearance strategy's DoAS) reaches
+    ``min_similarity``, most alike first. Returns the matched rows, their detections, the
+    tracks and the candidates left."""
+    none = np.zeros(0, np.intp)
+    lost = tracks[state.confirmed[tracks] & (state.since_update[tracks] >= 1)]
+    if not (len(lost) and len(candidates)):
+        return none, none, tracks, candidates
+    near = reid_candidates(state.mean[lost, :4], measured[candidates], radius)
+    if not near.any():
+        return none, none, tracks, candidates
+    feasible = np.zeros((len(state), len(candidates)), bool)
+    feasible[lost] = near
+    alike = similarity(feasible, candidates)[lost]
+    rows, cols, _, _ = assign(np.where(near & (alike >= min_similarity), 1 - alike, np.inf),
+                              1.0)
+    matched = lost[rows]
+    return (matched, candidates[cols], tracks[~np.isin(tracks, matched)],
+            np.delete(candidates, cols))

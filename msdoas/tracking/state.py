@@ -11,6 +11,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from msdoas.boxes import xyah_to_xywh
+
+MIN_COASTED_SIZE = 1.0  # pixels: the smallest width and height a coasted box is reported at
+
 
 class RowArrays:
     """A dataclass of arrays that share their first axis (one row per track)."""
@@ -56,3 +60,19 @@ class TrackState(RowArrays):
         n = len(ids)
         return cls(ids, mean, cov, np.ones(n, np.int64), np.zeros(n, np.int64),
                    np.full(n, confirmed), scores, boxes)
+
+    def reported(self, coast_frames: int, detection_boxes: bool
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(R,) ids, (R, 4) x y w h boxes and (R,) scores of the confirmed tracks matched in
+        this frame (their detections' boxes if ``detection_boxes``, else the Kalman means)
+        and of those lost for up to ``coast_frames`` frames, at their predictions: the gt
+        goes on through an occlusion, and most people come out of it where predicted."""
+        shown = np.flatnonzero(self.confirmed & (self.since_update <= coast_frames))
+        matched = self.since_update[shown] == 0
+        boxes = xyah_to_xywh(self.mean[shown])
+        if detection_boxes:
+            boxes[matched] = self.box[shown][matched]
+        # A prediction whose size the velocities drove under a pixel is no person's box.
+        sized = matched | (boxes[:, 2:] >= MIN_COASTED_SIZE).all(axis=1)
+        shown, boxes = shown[sized], boxes[sized]
+        return self.ids[shown], boxes, self.score[shown]

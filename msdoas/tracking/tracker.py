@@ -12,15 +12,16 @@ multi-shot DoAS, one object per variant).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
 from msdoas.boxes import iou, xyah_to_xywh, xywh_to_xyah
 from msdoas.config import StageSettings
 from msdoas.tracking.appearance import make_appearance
-from msdoas.tracking.kalman import CHI2_95_4DOF, KalmanFilter
-from msdoas.tracking.matching import (assign, association_cost, match_by_iou,
-                                      reid_candidates, settled_pairs)
+from msdoas.tracking.kalman import KalmanFilter
+from msdoas.tracking.matching import (assign, association_cost, feasible_pairs,
+                                      match_by_iou_among, reidentify, settled_pairs)
 from msdoas.tracking.state import TrackState
 
 
@@ -56,17 +57,22 @@ class TrackerSettings(StageSettings):
 #: what a matched track reports: its matched detection's box, or the Kalman-corrected box
 #: (which lags a detection it was matched to at a low IoU: half of the FP on validation)
 REPORT_BOXES = ("detection", "kalman")
-MIN_COASTED_SIZE = 1.0  # pixels: the smallest width and height a coasted box is reported at
+NONE = np.zeros(0, np.intp)  # no rows (read only)
+NONE.flags.writeable = False
 
 
 
-def _check_frame(boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None) -> None:
-    """Refuse a frame the tracker cannot take (mot.read_det names the file and line)."""
+def _check_frame(boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's (N, 4) boxes and (N,) scores as float arrays; refuse a frame the tracker
+    cannot take (mot.read_det names the file and line)."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    scores = np.asarray(scores, np.float64).reshape(-1)
     if features is not None and features.shape[0] != len(boxes):
         raise ValueError(f"{len(boxes)} boxes but {features.shape[0]} features")
     if (len(scores) == len(boxes) and np.isfinite(scores).all() and np.isfinite(boxes).all()
             and (boxes[:, 2:] > 0).all()):
-        return
+        return boxes, scores
     bad = ~(np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
             & np.isfinite(scores))
     raise ValueError(f"detection {int(np.argmax(bad))} of this frame has a box "
@@ -98,9 +104,8 @@ class Tracker:
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`update` as arrays: (R,) ids, (R, 4) boxes and (R,) scores."""
         s = self.settings
-        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-        scores = np.asarray(scores, np.float64).reshape(-1)
-        _check_frame(boxes, scores, features if self.appearance.uses_features else None)
+        boxes, scores = _check_frame(boxes, scores,
+                                     features if self.appearance.uses_features else None)
         # 1. Predict every track; project the detections' features once.
         projected_cov = self._predict()
         self.appearance.begin_frame(features)
@@ -110,21 +115,26 @@ class Tracker:
         overlaps = iou(xyah_to_xywh(self.state.mean), boxes)  # both stages' IoU in one go
         # 2. First stage: confirmed tracks (lost ones too) against the high-score
         #    detections, by appearance and motion, inside the gate.
-        feasible = self._feasible(overlaps[:, high], measured[high], projected_cov)
+        feasible = feasible_pairs(overlaps[:, high], s.min_iou, s.gating and partial(
+            self.kalman.gating_pairs, self.state.mean, projected_cov, measured[high]))
         feasible[~self.state.confirmed] = False
         cost = self._first_stage_cost(feasible, overlaps[:, high], high)
         rows, cols, left_tracks, left_high = assign(np.where(feasible, cost, np.inf),
                                                     s.max_cost)
         # 3. Tentative tracks against the high-score detections left, by IoU only: a track
         #    not yet confirmed never takes a confirmed track's detection.
-        new_rows, new_dets, left_tracks, missed, left_high = self._tentative_stage(
-            overlaps, left_tracks, high[left_high])
+        confirmed = self.state.confirmed[left_tracks]
+        new_rows, new_dets, missed, left_high = match_by_iou_among(
+            overlaps, left_tracks[~confirmed], high[left_high], s.tentative_iou)
         # 4. Second stage: confirmed tracks left against low-score detections, by IoU only.
-        low_rows, low_dets, still_left = self._second_stage(overlaps, left_tracks, low)
+        low_rows, low_dets, still_left, _ = match_by_iou_among(
+            overlaps, left_tracks[confirmed], low, s.iou_threshold)
         # 5. Re-identification: lost tracks against the high-score detections still left,
         #    by appearance alone, within reid_radius track heights of the prediction.
-        reid_rows, reid_dets, still_left, left_high = self._reidentify(
-            still_left, left_high, measured)
+        reid_rows, reid_dets, still_left, left_high = (reidentify(
+            self.state, self.appearance.similarity, still_left, left_high, measured,
+            s.reid_radius, s.reid_similarity) if s.reid and self.appearance.uses_features
+            else (NONE, NONE, still_left, left_high))
         rows = np.concatenate([rows, new_rows, low_rows, reid_rows])
         dets = np.concatenate([high[cols], new_dets, low_dets, reid_dets])
         # 6. Correct the matched tracks; births from unmatched high-score detections.
@@ -136,36 +146,7 @@ class Tracker:
         self._age_and_prune(np.concatenate([still_left, missed]))
         # 8. Report the confirmed tracks matched now, and those lost for up to coast_frames
         #    at their predicted boxes.
-        return self._reported()
-
-    def _tentative_stage(self, overlaps: np.ndarray, tracks: np.ndarray,
-                         candidates: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Step 3 (as BoT-SORT's unconfirmed stage): the tentative ``tracks`` matched to the
-        detections ``candidates`` with IoU >= ``tentative_iou``. Returns their rows, their
-        detections, the confirmed tracks left, the tentative ones missed and the
-        candidates left."""
-        confirmed = self.state.confirmed[tracks]
-        tentative, none = tracks[~confirmed], np.zeros(0, np.intp)
-        if not (len(tentative) and len(candidates)):
-            return none, none, tracks[confirmed], tentative, candidates
-        rows, cols, left, _ = match_by_iou(overlaps[tentative][:, candidates],
-                                           self.settings.tentative_iou)
-        return (tentative[rows], candidates[cols], tracks[confirmed], tentative[left],
-                np.delete(candidates, cols))
-
-    def _reported(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Step 8. A lost track is reported at its prediction for ``coast_frames``: the gt
-        goes on through an occlusion, and most people come out of it where predicted."""
-        s, state = self.settings, self.state
-        shown = np.flatnonzero(state.confirmed & (state.since_update <= s.coast_frames))
-        matched = state.since_update[shown] == 0
-        boxes = xyah_to_xywh(state.mean[shown])
-        if s.report_box == "detection":
-            boxes[matched] = state.box[shown][matched]
-        # A prediction whose size the velocities drove under a pixel is no person's box.
-        sized = matched | (boxes[:, 2:] >= MIN_COASTED_SIZE).all(axis=1)
-        shown, boxes = shown[sized], boxes[sized]
-        return state.ids[shown], boxes, state.score[shown]
+        return self.state.reported(s.coast_frames, s.report_box == "detection")
 
     def _predict(self) -> np.ndarray | None:
         """Kalman-predict every track; returns their projected covariances (or None)."""
@@ -174,17 +155,6 @@ class Tracker:
         s = self.state
         s.mean, s.cov = self.kalman.predict(s.mean, s.cov)
         return self.kalman.projected_cov(s.mean, s.cov)
-
-    def _feasible(self, overlap: np.ndarray, measured: np.ndarray,
-                  projected_cov: np.ndarray | None) -> np.ndarray:
-        """(A, N) pairs with IoU >= min_iou, inside the Kalman chi-square gate if gating."""
-        feasible = overlap >= self.settings.min_iou
-        if self.settings.gating and feasible.any():
-            rows, cols = np.nonzero(feasible)
-            inside = self.kalman.gating_pairs(self.state.mean, projected_cov, measured, rows,
-                                              cols) <= CHI2_95_4DOF
-            feasible[rows[~inside], cols[~inside]] = False
-        return feasible
 
     def _first_stage_cost(self, feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray
                           ) -> np.ndarray:
@@ -196,38 +166,6 @@ class Tracker:
         scored = feasible & ~settled_pairs(feasible, overlap, s.appearance_weight, s.max_cost)
         similarity = self.appearance.similarity(scored, high)
         return association_cost(similarity, overlap, s.appearance_weight)
-
-    def _second_stage(self, overlaps: np.ndarray, left_tracks: np.ndarray, low: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Matched track rows, their low-score detections, and the tracks still left."""
-        if not (len(left_tracks) and len(low)):
-            return np.zeros(0, np.intp), np.zeros(0, np.intp), left_tracks
-        rows, cols, left, _ = match_by_iou(overlaps[left_tracks][:, low],
-                                           self.settings.iou_threshold)
-        return left_tracks[rows], low[cols], left_tracks[left]
-
-    def _reidentify(self, tracks: np.ndarray, candidates: np.ndarray, measured: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Step 5: confirmed tracks among ``tracks`` that missed a frame or more, matched
-        to the detections ``candidates`` whose DoAS reaches ``reid_similarity`` (most alike
-        first), where the Kalman gate no longer covers them. Returns the matched rows, their
-        detections, the tracks and candidates still left."""
-        s, state = self.settings, self.state
-        none = np.zeros(0, np.intp)
-        if not (s.reid and self.appearance.uses_features and len(tracks) and len(candidates)):
-            return none, none, tracks, candidates
-        lost = tracks[state.confirmed[tracks] & (state.since_update[tracks] >= 1)]
-        near = reid_candidates(state.mean[lost, :4], measured[candidates], s.reid_radius)
-        if not near.any():
-            return none, none, tracks, candidates
-        feasible = np.zeros((len(state), len(candidates)), bool)
-        feasible[lost] = near
-        similarity = self.appearance.similarity(feasible, candidates)[lost]
-        alike = near & (similarity >= s.reid_similarity)
-        rows, cols, _, _ = assign(np.where(alike, 1 - similarity, np.inf), 1.0)
-        matched = lost[rows]
-        return (matched, candidates[cols], tracks[~np.isin(tracks, matched)],
-                np.delete(candidates, cols))
 
     def _hit(self, rows: np.ndarray, dets: np.ndarray, measured: np.ndarray,
              projected_cov: np.ndarray, scores: np.ndarray, boxes: np.ndarray) -> None:
