@@ -9,6 +9,10 @@ dataset:
   root: null             # null: the synthetic default, generated under results/data/SYN17.
                          # Or a MOTChallenge root, e.g. /data/MOT17 (train/MOT17-02-FRCNN/...).
   splits: [train, test]  # split folders read under the root
+  protocol: auto         # identity: track the test folder (with gt: the synthetic default);
+                         # half: learn from the first half of each train sequence, track
+                         # the second ("MOT17 val-half"); auto: half for a real root whose
+                         # test sequences have no gt (MOT17/MOT20/MOT15 as downloaded)
 
 synth:                   # the synthetic MOT17-like default (only when dataset.root is null)
   train_sequences: 7     # SYN-01..SYN-07 in train/

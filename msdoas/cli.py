@@ -79,7 +79,8 @@ def cmd_preview(args: argparse.Namespace) -> None:
 
 def cmd_crops(args: argparse.Namespace) -> None:
     from msdoas.crops import CropSettings, crop_sequence
-    crop_sequence(args.sequence_dir, args.out, _settings(args, CropSettings), _progress(args))
+    crop_sequence(args.sequence_dir, args.out, _settings(args, CropSettings), _progress(args),
+                  args.frame_range)
 
 
 def cmd_split(args: argparse.Namespace) -> None:
@@ -156,7 +157,8 @@ def cmd_track(args: argparse.Namespace) -> None:
     if args.embedding is not None:
         embed_here = EmbedHere(args.embedding, args.bf16, args.compile, args.device)
     track_sequence(args.sequence_dir, args.out, args.variant, settings, args.detections,
-                   args.head, embed_here, args.threads or 1, _progress(args))
+                   args.head, embed_here, args.threads or 1, _progress(args),
+                   args.frame_range)
 
 
 def cmd_tune(args: argparse.Namespace) -> None:
@@ -167,7 +169,7 @@ def cmd_tune(args: argparse.Namespace) -> None:
     settings = _settings(args, TuneSettings,
                          sequences=[Path(folder).name for folder in args.sequence_dirs])
     tune_tracker(args.sequence_dirs, args.variant, settings, args.out, args.detections,
-                 args.head)
+                 args.head, args.frame_ranges)
 
 
 def cmd_tuning_table(args: argparse.Namespace) -> None:
@@ -177,7 +179,8 @@ def cmd_tuning_table(args: argparse.Namespace) -> None:
 
 def cmd_mot_metrics(args: argparse.Namespace) -> None:
     from msdoas.metrics import score_tracking
-    score_tracking(args.results, args.sequence_dirs, args.out_csv, args.out_md, args.title)
+    score_tracking(args.results, args.sequence_dirs, args.out_csv, args.out_md, args.title,
+                   args.frame_ranges)
 
 
 def cmd_trackeval_export(args: argparse.Namespace) -> None:
@@ -189,7 +192,8 @@ def cmd_trackeval_export(args: argparse.Namespace) -> None:
                           "variant in --variants order")
     results = {v: args.results[k * per_variant:(k + 1) * per_variant]
                for k, v in enumerate(args.variants)}
-    export_trackeval(results, args.sequence_dirs, args.out, args.benchmark)
+    export_trackeval(results, args.sequence_dirs, args.out, args.benchmark,
+                     frame_ranges=args.frame_ranges)
 
 
 def cmd_submission(args: argparse.Namespace) -> None:
@@ -207,7 +211,8 @@ def cmd_overlay(args: argparse.Namespace) -> None:
     from msdoas.plots import tracking_video
     frames = args.frames if args.frames is not None else _settings(args)
     log.info("overlay written to %s", tracking_video(
-        args.sequence_dir, mot.read_results(args.results), args.out, frames=frames))
+        args.sequence_dir, mot.read_results(args.results), args.out, frames=frames,
+        first=args.first_frame))
 
 
 def cmd_benchmark_table(args: argparse.Namespace) -> None:
@@ -246,6 +251,21 @@ THREADS = (("--threads",), {"type": int, "default": None,
 FRAMES = (("--frames",), {"type": int, "default": None, "help": "default: --config's"})
 
 
+def _frame_range(text: str):
+    from msdoas.mot import parse_frame_range
+    try:
+        return parse_frame_range(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+FRAME_RANGE = (("--frame-range",), {"type": _frame_range, "default": None,
+                                    "help": "FIRST:LAST: only those frames (default: all)"})
+FRAME_RANGES = (("--frame-ranges",), {"type": _frame_range, "nargs": "+", "default": None,
+                                      "help": "FIRST:LAST or all, one per --sequence-dirs "
+                                              "entry (default: all frames of each)"})
+
+
 @dataclass(frozen=True)
 class Command:
     """One ``python -m msdoas`` command: its name, help, function and options."""
@@ -277,7 +297,8 @@ def _learning_commands() -> list[Command]:
         Command("preview", "render frames with gt boxes to a JPEG sheet", cmd_preview, (
             _path("--sequence-dir"), _path("--out"), FRAMES, CONFIG, SETTINGS)),
         Command("crops", "cut 64x128 gt crops of one sequence to Parquet", cmd_crops, (
-            _path("--sequence-dir"), _path("--out"), SETTINGS, CONFIG, QUIET, THREADS)),
+            _path("--sequence-dir"), _path("--out"), FRAME_RANGE, SETTINGS, CONFIG, QUIET,
+            THREADS)),
         Command("split", "split identities into train / val / test", cmd_split, (
             _paths("--crops"), (("--folders",), {"nargs": "+", "required": True,
                                                  "help": "train/test folder of each file"}),
@@ -321,7 +342,7 @@ def _tracking_commands() -> list[Command]:
                     _paths("--out", "one per folder"), SETTINGS, CONFIG, DEVICE, QUIET,
                     THREADS)),
         Command("track", "run the online tracker on one sequence", cmd_track, (
-            _path("--sequence-dir"), _path("--out"),
+            _path("--sequence-dir"), _path("--out"), FRAME_RANGE,
             (("--variant",), {"choices": VARIANTS, "default": VARIANTS[0]}),
             _path("--detections", "its detection features (embed-detections)", False),
             _path("--embedding", "or a model file, to embed the detections here", False),
@@ -339,20 +360,21 @@ def _tracking_commands() -> list[Command]:
                     (("--detections",), {"type": Path, "nargs": "+", "default": None,
                                          "help": "their detection features, one per folder"}),
                     _path("--head", "the msdoas variant's MS-DoAS head", False),
-                    _path("--out"), SETTINGS, CONFIG, THREADS)),
+                    FRAME_RANGES, _path("--out"), SETTINGS, CONFIG, THREADS)),
         Command("tuning-table", "every variant's tuning trials in one table, the winners "
                 "as a config snippet", cmd_tuning_table, (
                     _paths("--tables"), _path("--out-csv"), _path("--out-md"),
                     _path("--out-yaml"))),
         Command("mot-metrics", "MOTChallenge metrics of tracker results", cmd_mot_metrics, (
-            _paths("--results"), _paths("--sequence-dirs"),
+            _paths("--results"), _paths("--sequence-dirs"), FRAME_RANGES,
             (("--title",), {"default": "Tracking"}), _path("--out-csv"), _path("--out-md"),
             THREADS)),
         Command("trackeval-export", "gt and results in TrackEval's folder layout",
                 cmd_trackeval_export, (
                     _paths("--results", "variant by variant, one file per sequence"),
                     (("--variants",), {"nargs": "+", "required": True}),
-                    _paths("--sequence-dirs"), (("--benchmark",), {"required": True}),
+                    _paths("--sequence-dirs"), FRAME_RANGES,
+                    (("--benchmark",), {"required": True}),
                     _path("--out"))),
         Command("submission", "pack results files as a MOTChallenge submission zip",
                 cmd_submission, (_paths("--results", "one file per sequence folder"),
@@ -361,8 +383,10 @@ def _tracking_commands() -> list[Command]:
                 cmd_mot_comparison, (_paths("--tables"), _path("--out-csv"),
                                      _path("--out-md"))),
         Command("overlay", "an MP4 of tracker results drawn on the frames", cmd_overlay, (
-            _path("--sequence-dir"), _path("--results"), _path("--out"), FRAMES, CONFIG,
-            SETTINGS)),
+            _path("--sequence-dir"), _path("--results"), _path("--out"), FRAMES,
+            (("--first-frame",), {"type": int, "default": 1,
+                                  "help": "the first frame drawn (where tracking starts)"}),
+            CONFIG, SETTINGS)),
         Command("benchmark-table", "gather Snakemake benchmark records", cmd_benchmark_table, (
             (("--dir",), {"type": Path, "default": Path("results/benchmarks")}),
             _path("--out-csv"), _path("--out-md"))),

@@ -64,10 +64,12 @@ class CropSettings(StageSettings):
 
 
 def crop_sequence(sequence_dir: Path, out: Path, settings: CropSettings,
-                  progress: bool = True) -> pd.DataFrame:
-    """Stage crops: the 64x128 crops of one sequence's kept gt rows, to Parquet."""
+                  progress: bool = True, frames: mot.FrameRange | None = None) -> pd.DataFrame:
+    """Stage crops: the 64x128 crops of one sequence's kept gt rows (of ``frames`` only:
+    the learning half of the half protocol), to Parquet."""
     seq = mot.load_sequence(sequence_dir)
-    meta, pixels = extract_crops(seq, settings.classes, settings.min_visibility, progress)
+    meta, pixels = extract_crops(seq, settings.classes, settings.min_visibility, progress,
+                                 frames)
     write_crops(out, meta, pixels)
     log.info("%s: %d crops of %d identities written to %s", seq.base, len(meta),
              meta["id"].nunique(), out)
@@ -95,9 +97,10 @@ def clip_boxes(x: np.ndarray, y: np.ndarray, w: np.ndarray, h: np.ndarray, width
 
 
 def extract_crops(seq: mot.Sequence, classes: SequenceType[int], min_visibility: float,
-                  progress: bool = True) -> tuple[pd.DataFrame, np.ndarray]:
+                  progress: bool = True, frames: mot.FrameRange | None = None
+                  ) -> tuple[pd.DataFrame, np.ndarray]:
     """Read each frame once and cut all its crops: (meta columns, (n, 128, 64, 3) pixels)."""
-    gt = seq.read_gt()
+    gt = mot.cut_frames(seq.read_gt(), frames)
     rows = select_rows(gt, classes, min_visibility).sort_values(["frame", "id"])
     boxes = clip_boxes(rows["x"].to_numpy(), rows["y"].to_numpy(), rows["w"].to_numpy(),
                        rows["h"].to_numpy(), seq.info.im_width, seq.info.im_height)

@@ -181,19 +181,24 @@ def to_markdown(summary: pd.DataFrame, title: str, row_label: str = "sequence") 
 
 
 def score_tracking(result_paths: list[Path], sequence_dirs: list[Path], out_csv: Path,
-                   out_md: Path, title: str) -> pd.DataFrame:
+                   out_md: Path, title: str, frame_ranges: list | None = None
+                   ) -> pd.DataFrame:
     """Stage mot-metrics: Table 4 of the paper for one variant's results (sequences without
-    gt are left out), per sequence and OVERALL."""
+    gt are left out), per sequence and OVERALL; ``frame_ranges``: the frames scored of each
+    sequence (its gt cut to them: the tracked half of the half protocol), None for all."""
     from msdoas import mot
-    if len(result_paths) != len(sequence_dirs):
-        raise ValueError("give one --sequence-dirs entry per results file")
+    frame_ranges = frame_ranges or [None] * len(sequence_dirs)
+    if not len(result_paths) == len(sequence_dirs) == len(frame_ranges):
+        raise ValueError("give one --sequence-dirs entry (and frame range) per results file")
     pairs = {}
-    for result, folder in zip(result_paths, sequence_dirs):
+    for result, folder, frames in zip(result_paths, sequence_dirs, frame_ranges):
         seq = mot.load_sequence(folder)
         if not seq.has_gt:
             log.info("%s: no gt, not scored", seq.name)
             continue
-        pairs[seq.name] = (seq.read_gt(), mot.read_results(result, seq.info.seq_length))
+        pairs[seq.name] = (mot.cut_frames(seq.read_gt(), frames),
+                           mot.cut_frames(mot.read_results(result, seq.info.seq_length),
+                                          frames))
     if pairs:
         summary = mot_summary(pairs)
     else:  # every tracked sequence lacks gt (a MOT17 test split): nothing to score
@@ -228,7 +233,8 @@ def compare_variants(table_paths: list[Path], out_csv: Path, out_md: Path) -> pd
 
 
 def export_trackeval(tracker_results: Mapping[str, list[Path]], sequence_dirs: list[Path],
-                     out_dir: Path, benchmark: str, split: str = "tracked") -> Path:
+                     out_dir: Path, benchmark: str, split: str = "tracked",
+                     frame_ranges: list | None = None) -> Path:
     """Stage trackeval-export: the tracked sequences' gt and every variant's results in
     TrackEval's layout, so TrackEval's own ``run_mot_challenge.py`` (or its ``Evaluator``)
     scores the same results and gives the same HOTA:
@@ -237,19 +243,26 @@ def export_trackeval(tracker_results: Mapping[str, list[Path]], sequence_dirs: l
     ``<out>/gt/mot_challenge/seqmaps/<BENCH>-<split>.txt`` and
     ``<out>/trackers/mot_challenge/<BENCH>-<split>/<variant>/data/<SEQ>.txt``.
     ``tracker_results``: variant -> one results file per sequence folder (in their order);
-    sequences without gt are left out, as the tables leave them out."""
+    sequences without gt are left out, as the tables leave them out. ``frame_ranges``: the
+    frames scored of each sequence (the gt is cut to them, frame numbers and seqLength
+    kept: TrackEval's empty timesteps count for nothing), None for all."""
     import shutil
 
     from msdoas import mot
     name = f"{benchmark}-{split}"
+    frame_ranges = frame_ranges or [None] * len(sequence_dirs)
     with atomic_dir(out_dir) as staging:
         gt_root, scored = staging / "gt" / "mot_challenge" / name, []
-        for folder in sequence_dirs:
+        for folder, frames in zip(sequence_dirs, frame_ranges):
             seq = mot.load_sequence(folder)
             if not seq.has_gt:
                 continue
             (gt_root / seq.name / "gt").mkdir(parents=True)
-            shutil.copyfile(seq.gt_path, gt_root / seq.name / "gt" / "gt.txt")
+            if frames is None:
+                shutil.copyfile(seq.gt_path, gt_root / seq.name / "gt" / "gt.txt")
+            else:
+                mot.write_gt(gt_root / seq.name / "gt" / "gt.txt",
+                             mot.cut_frames(seq.read_gt(), frames))
             shutil.copyfile(seq.path / "seqinfo.ini", gt_root / seq.name / "seqinfo.ini")
             scored.append(seq.name)
         staging_seqmaps = staging / "gt" / "mot_challenge" / "seqmaps"

@@ -378,6 +378,45 @@ def write_results(path: str | Path, results: pd.DataFrame) -> None:
 # --------------------------------------------------------------------------- sequences
 
 
+#: frames first..last of a sequence, both included (frame numbers as in its files)
+FrameRange = tuple[int, int]
+
+
+def cut_frames(table: pd.DataFrame, frames: FrameRange | None) -> pd.DataFrame:
+    """The rows of a gt, det or results table in ``frames`` (all of them for None), with
+    their frame numbers kept (TrackEval scores the frames a table has)."""
+    if frames is None:
+        return table
+    frame = table["frame"].to_numpy()
+    return table[(frame >= frames[0]) & (frame <= frames[1])].reset_index(drop=True)
+
+
+def halves(seq_length: int) -> tuple[FrameRange, FrameRange]:
+    """The "MOT17 val-half" split of ByteTrack's ``convert_mot17_to_coco.py`` (which
+    OC-SORT and BoT-SORT report on too): frames 1..L//2+1 to learn from, L//2+2..L to track
+    and score."""
+    if seq_length < 4:
+        raise ValueError(f"a sequence of {seq_length} frames has no halves to split")
+    middle = seq_length // 2 + 1
+    return (1, middle), (middle + 1, seq_length)
+
+
+def parse_frame_range(text: str) -> FrameRange | None:
+    """``FIRST:LAST`` (as the rules pass a range), or ``all``."""
+    if text == "all":
+        return None
+    first, sep, last = text.partition(":")
+    if not sep or not first.isdigit() or not last.isdigit() or int(first) > int(last) \
+            or int(first) < 1:
+        raise ValueError(f"a frame range is FIRST:LAST with 1 <= FIRST <= LAST, or all; "
+                         f"not {text!r}")
+    return int(first), int(last)
+
+
+def format_frame_range(frames: FrameRange | None) -> str:
+    return "all" if frames is None else f"{frames[0]}:{frames[1]}"
+
+
 @dataclass(frozen=True)
 class Sequence:
     """One sequence folder: ``seqinfo.ini``, ``img1/``, ``gt/gt.txt`` and ``det/det.txt``."""

@@ -7,7 +7,7 @@ rules see the same :class:`SequenceRef` list and the same MOTChallenge paths.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +15,7 @@ from msdoas import mot
 from msdoas.synth import VAL_SPLIT, SynthSettings, job_to_json, plan_sequences
 
 SYNTH_ROOT = "results/data/SYN17"
+VAL_HALF = "val-half"  # the split label of a train sequence's tracked (or tuning) part
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,13 @@ class SequenceRef:
     detector: str | None
     path: str  # the folder, relative to the working directory or absolute
     has_gt: bool = True  # a real test sequence (MOT17's, MOT20's) may have no gt
+    length: int = 0  # frames (seqinfo.ini's seqLength; 0 for a planned synthetic one)
+    frames: mot.FrameRange | None = None  # the frames this use of it reads (None: all)
+
+    @property
+    def frame_range(self) -> str:
+        """:attr:`frames` as the rules pass it (``FIRST:LAST`` or ``all``)."""
+        return mot.format_frame_range(self.frames)
 
     @property
     def gt(self) -> str:
@@ -72,7 +80,52 @@ def sequences(config: dict[str, Any]) -> list[SequenceRef]:
 def _ref(seq: mot.Sequence, split: str | None = None) -> SequenceRef:
     return SequenceRef(split=seq.split if split is None else split, name=seq.name,
                        base=seq.base, detector=seq.detector, path=str(seq.path),
-                       has_gt=seq.has_gt)
+                       has_gt=seq.has_gt, length=seq.info.seq_length)
+
+
+#: the evaluation protocols (dataset.protocol): ``identity`` scores tracking on the test
+#: folder's sequences (with gt: the synthetic default); ``half`` learns from the first
+#: half of each train sequence and tracks the second ("MOT17 val-half")
+IDENTITY, HALF = "identity", "half"
+
+
+def protocol(config: dict[str, Any]) -> str:
+    """``dataset.protocol``, with ``auto`` resolved: the half split for a real root none of
+    whose held-out (non-train) sequences has gt (MOT17, MOT20, MOT15 as downloaded)."""
+    chosen = config["dataset"].get("protocol", "auto")
+    if chosen != "auto":
+        return chosen
+    if is_synthetic(config):
+        return IDENTITY
+    held_out = [ref for ref in sequences(config) if ref.split != "train"]
+    return IDENTITY if any(ref.has_gt for ref in held_out) else HALF
+
+
+def _halves(ref: SequenceRef) -> tuple[mot.FrameRange, mot.FrameRange]:
+    try:
+        return mot.halves(ref.length)
+    except ValueError as exc:
+        raise ValueError(f"{ref.path}: {exc} (the half protocol: dataset.protocol: identity "
+                         "tracks the test folder instead)") from None
+
+
+def _learning_half(ref: SequenceRef) -> SequenceRef:
+    return replace(ref, frames=_halves(ref)[0])
+
+
+def _tracking_half(ref: SequenceRef) -> SequenceRef:
+    return replace(ref, split=VAL_HALF, frames=_halves(ref)[1])
+
+
+def _tuning_part(ref: SequenceRef) -> SequenceRef:
+    """The tracker's validation frames under the half protocol: the second half of the
+    learning half, which the tracked half does not contain."""
+    first, last = _halves(ref)[0]
+    return replace(ref, split=VAL_HALF, frames=(first + (last - first + 1) // 2, last))
+
+
+def _train_with_gt(config: dict[str, Any]) -> list[SequenceRef]:
+    return [ref for ref in sequences(config) if ref.split == "train" and ref.has_gt]
 
 
 def unique_sequences(config: dict[str, Any]) -> list[SequenceRef]:
@@ -87,13 +140,19 @@ def unique_sequences(config: dict[str, Any]) -> list[SequenceRef]:
 def learning_sequences(config: dict[str, Any]) -> list[SequenceRef]:
     """The unique sequences with gt: what crops, the identity split and everything learnt
     are made from (a sequence without gt is only tracked; the synthetic val/ sequences
-    only tune the tracker)."""
-    return [ref for ref in unique_sequences(config) if ref.has_gt and ref.split != VAL_SPLIT]
+    only tune the tracker). Under the half protocol, the train sequences' first halves."""
+    refs = [ref for ref in unique_sequences(config) if ref.has_gt and ref.split != VAL_SPLIT]
+    if protocol(config) == HALF:
+        return [_learning_half(ref) for ref in refs if ref.split == "train"]
+    return refs
 
 
 def validation_sequences(config: dict[str, Any]) -> list[SequenceRef]:
-    """Every detector copy of the tracker's validation sequences (the synthetic val/):
-    what the ``tune`` target tracks to choose the tracker's settings."""
+    """Every detector copy of the tracker's validation sequences: what the ``tune`` target
+    tracks to choose the tracker's settings. The synthetic val/ folder; under the half
+    protocol, the second half of each train sequence's learning half."""
+    if protocol(config) == HALF:
+        return [_tuning_part(ref) for ref in _train_with_gt(config)]
     return [ref for ref in sequences(config) if ref.split == VAL_SPLIT]
 
 
@@ -124,9 +183,13 @@ def group_by_base(refs) -> dict[str, list[SequenceRef]]:
 
 
 def tracked_sequences(config: dict[str, Any]) -> list[SequenceRef]:
-    """Every detector copy of the sequences in ``tracker.splits``, plus the real sequences
-    named in ``tracker.real_sequences`` (scored against their own gt)."""
+    """Every detector copy of the sequences in ``tracker.splits`` (under the half protocol
+    also every train sequence's second half, scored against its gt there), plus the real
+    sequences named in ``tracker.real_sequences`` (scored against their own gt)."""
     refs = [ref for ref in sequences(config) if ref.split in config["tracker"]["splits"]]
+    if protocol(config) == HALF:
+        refs = [_tracking_half(ref) for ref in _train_with_gt(config)] + \
+            [ref for ref in refs if ref.split != "train"]
     for folder in config["tracker"]["real_sequences"]:
         refs.append(_ref(mot.load_sequence(folder), split="real"))
     names = [ref.name for ref in refs]

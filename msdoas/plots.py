@@ -128,13 +128,14 @@ def roc_figure(curves: dict[str, "object"], title: str, out_path: str | Path,
 
 
 def tracking_video(sequence_dir: str | Path, results, out_path: str | Path,
-                   frames: int = 150, max_width: int = 960) -> Path:
-    """An MP4 of the first ``frames`` frames with each track's box and id in its colour."""
+                   frames: int = 150, max_width: int = 960, first: int = 1) -> Path:
+    """An MP4 of ``frames`` frames from ``first`` on, with each track's box and id in its
+    colour."""
     import os
     import tempfile
 
     seq = mot.load_sequence(sequence_dir)
-    n = min(frames, seq.info.seq_length)
+    last = min(first + frames - 1, seq.info.seq_length)
     scale = min(1.0, max_width / seq.info.im_width)
     size = (int(seq.info.im_width * scale), int(seq.info.im_height * scale))
     out_path = Path(out_path)
@@ -148,7 +149,7 @@ def tracking_video(sequence_dir: str | Path, results, out_path: str | Path,
         if not writer.isOpened():
             raise RuntimeError("OpenCV cannot write MP4 (mp4v) here")
         by_frame = results.groupby("frame").indices
-        for frame in range(1, n + 1):
+        for frame in range(first, last + 1):
             image = cv2.imread(str(seq.image_path(frame)), cv2.IMREAD_COLOR)
             if image is None:
                 raise mot.MotFormatError(seq.image_path(frame), None,

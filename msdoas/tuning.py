@@ -70,7 +70,7 @@ class _Validation:
 
 
 def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant: str,
-          settings: TuneSettings) -> _Validation:
+          settings: TuneSettings, frame_ranges: list) -> _Validation:
     from msdoas import mot
     from msdoas.features import read_detection_features
     from msdoas.tracking.appearance import MOTION
@@ -82,15 +82,18 @@ def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant:
         if seq.name not in settings.sequences:
             raise MsdoasError(f"--settings names no track settings for {seq.name}")
         det = seq.read_det()
-        keep = det["score"].to_numpy() >= settings.sequences[seq.name]["low_score"]
+        first, last = frame_ranges[k] or (1, seq.info.seq_length)
+        frame = det["frame"].to_numpy()
+        keep = ((det["score"].to_numpy() >= settings.sequences[seq.name]["low_score"])
+                & (frame >= first) & (frame <= last))
         features = None
         if variant != MOTION:
             features = read_detection_features(features_files[k], det)[keep]
         data.names.append(seq.name)
-        data.gt.append(seq.read_gt())
+        data.gt.append(mot.cut_frames(seq.read_gt(), frame_ranges[k]))
         data.det.append(det[keep].reset_index(drop=True))
         data.features.append(features)
-        data.frames.append(seq.info.seq_length)
+        data.frames.append(last)
     return data
 
 
@@ -150,13 +153,15 @@ def _descend(evaluate, start: dict[str, Any], grid: dict[str, list], rounds: int
 
 
 def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings, out: Path,
-                 features_files: list[Path] | None = None, head_file: Path | None = None
-                 ) -> pd.DataFrame:
-    """Stage tune: one variant's settings tried on the validation sequences (module doc)."""
+                 features_files: list[Path] | None = None, head_file: Path | None = None,
+                 frame_ranges: list | None = None) -> pd.DataFrame:
+    """Stage tune: one variant's settings tried on the validation sequences (module doc);
+    ``frame_ranges``: the frames of each that are tracked and scored (None: all)."""
     from msdoas.tracking.appearance import MOTION, MULTI_SHOT
     if not sequence_dirs:
         raise MsdoasError("no validation sequences to tune on: the synthetic default has "
-                          "them in val/ (synth.val_sequences); a real root has none yet")
+                          "them in val/ (synth.val_sequences), the half protocol in each "
+                          "train sequence's learning half")
     if variant != MOTION and (features_files is None
                               or len(features_files) != len(sequence_dirs)):
         raise MsdoasError("give one --detections file per --sequence-dirs entry")
@@ -166,7 +171,10 @@ def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings
             raise MsdoasError("the msdoas variant needs --head (an MS-DoAS head file)")
         from msdoas.head import load_head
         head = load_head(head_file)
-    data = _load(sequence_dirs, features_files, variant, settings)
+    frame_ranges = frame_ranges or [None] * len(sequence_dirs)
+    if len(frame_ranges) != len(sequence_dirs):
+        raise MsdoasError("give one --frame-ranges entry per --sequence-dirs entry")
+    data = _load(sequence_dirs, features_files, variant, settings, frame_ranges)
     grid = settings.grid_for(variant)
     from msdoas.tracking.tracker import TrackerSettings
     configured = TrackerSettings.from_config(settings.sequences[data.names[0]])

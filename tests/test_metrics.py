@@ -120,6 +120,23 @@ def _sequence_with_gt(root, name: str):
     return folder
 
 
+def test_a_frame_range_scores_only_those_frames(tmp_path):
+    """The tracked half of the half protocol: gt and results cut to the frames, the frame
+    numbers kept; the same numbers as scoring the cut tables directly."""
+    folder = _sequence_with_gt(tmp_path, "TUD-Campus")
+    gt = mot.read_gt(TUD_GT)
+    perfect = tmp_path / "perfect.txt"
+    mot.write_results(perfect, gt[gt["frame"] <= 60].assign(score=1.0))
+    summary = metrics.score_tracking([perfect], [folder], tmp_path / "m.csv",
+                                     tmp_path / "m.md", "half", [(37, 71)])
+    row = summary.loc["TUD-Campus"]
+    assert row["GT"] == gt[gt["frame"] >= 37]["id"].nunique()
+    assert row["FP"] == 0 and row["FN"] == ((gt["frame"] > 60) & (gt["consider"] != 0)).sum()
+    whole = metrics.score_tracking([perfect], [folder], tmp_path / "w.csv", tmp_path / "w.md",
+                                   "all")
+    assert whole.loc["TUD-Campus", "FN"] == row["FN"]  # frames 1..36 were all found
+
+
 def test_score_tracking_and_compare_variants_write_their_tables(tmp_path):
     folder = _sequence_with_gt(tmp_path, "TUD-Campus")
     results = tmp_path / "TUD-Campus.txt"
@@ -140,7 +157,7 @@ def test_score_tracking_and_compare_variants_write_their_tables(tmp_path):
     assert comparison.loc["b", "MOTA"] == 1.0
     assert comparison.loc["a", "MOTA"] == pytest.approx(0.526462, abs=1e-5)
     assert "| tracker |" in (tmp_path / "cmp.md").read_text()
-    with pytest.raises(ValueError, match="one --sequence-dirs entry per results file"):
+    with pytest.raises(ValueError, match=r"one --sequence-dirs entry \(and frame range\) per"):
         metrics.score_tracking([results, perfect], [folder], tmp_path / "x.csv",
                                tmp_path / "x.md", "x")
 

@@ -273,3 +273,29 @@ def test_a_submission_holds_each_results_file_at_its_root(tmp_path):
     with pytest.raises(MotFormatError, match="MOT17-01-FRCNN.txt"):
         mot.pack_submission(paths, tmp_path / "bad.zip")
     assert not (tmp_path / "bad.zip").exists()
+
+
+def test_halves_are_bytetracks_val_half_split():
+    assert mot.halves(71) == ((1, 36), (37, 71))  # TUD-Campus
+    assert mot.halves(600) == ((1, 301), (302, 600))  # MOT17-02: 0-based images 0..300 / 301..599
+    with pytest.raises(ValueError, match="no halves"):
+        mot.halves(3)
+
+
+def test_cut_frames_keeps_the_range_and_its_frame_numbers():
+    table = pd.DataFrame({"frame": [1, 2, 3, 4, 5], "id": [1, 1, 2, 2, 3]})
+    cut = mot.cut_frames(table, (2, 4))
+    assert cut["frame"].tolist() == [2, 3, 4] and cut["id"].tolist() == [1, 2, 2]
+    assert mot.cut_frames(table, None) is table
+
+
+@pytest.mark.parametrize("text, expected", [("3:10", (3, 10)), ("all", None), ("5:5", (5, 5))])
+def test_frame_ranges_parse_as_the_rules_write_them(text, expected):
+    assert mot.parse_frame_range(text) == expected
+    assert mot.format_frame_range(expected) == text
+
+
+@pytest.mark.parametrize("text", ["10:3", "0:4", "3-10", "a:b", ""])
+def test_bad_frame_ranges_are_refused(text):
+    with pytest.raises(ValueError, match="FIRST:LAST"):
+        mot.parse_frame_range(text)

@@ -293,9 +293,51 @@ def test_a_downloaded_layout_with_test_sequences_without_gt_runs(tmp_path, real_
     out = snakemake(tmp_path, "-n", "all", "--configfile", str(config))
     counts = job_counts(out.stdout)
     assert counts["crops"] == 2 and counts["embed_features"] == 2  # the sequences with gt
-    assert counts["preview"] == 3 and counts["track"] == 3  # MOT17-02: three variants
+    # The half protocol (auto: no test sequence has gt): the two train sequences' second
+    # halves and MOT17-02 are tracked, three variants each.
+    assert counts["preview"] == 3 and counts["track"] == 9
     assert "results/crops/MOT17-02.parquet" not in out.stdout
     assert counts["submission"] == 3  # one zip per variant, of the sequences without gt
     preview = "results/preview/MOT17-02-FRCNN.jpg"
     snakemake(tmp_path, preview, "--configfile", str(config))
     assert (tmp_path / preview).stat().st_size > 10_000
+
+
+def _downloaded_layout(tmp_path: Path, real_root: Path) -> Path:
+    """A MOT17-like root as downloaded: TUD-Campus and TUD-Stadtmitte in train/ (gt),
+    MOT17-02-FRCNN (the 4-frame sample) in test/ without gt."""
+    root = tmp_path / "MOT17"
+    for name in ("TUD-Campus", "TUD-Stadtmitte"):
+        shutil.copytree(real_root / name, root / "train" / name)
+    shutil.copytree(real_root / "MOT17-02-FRCNN-mini", root / "test" / "MOT17-02-FRCNN")
+    shutil.rmtree(root / "test" / "MOT17-02-FRCNN" / "gt")
+    return root
+
+
+def test_the_half_protocol_runs_end_to_end_on_real_sequences(tmp_path, real_root):
+    """MOT17 val-half on real sequences with the small settings: learn from the first
+    halves, track and score the second halves (IDP/IDR in the table), submit the test
+    sequence without gt."""
+    root = _downloaded_layout(tmp_path, real_root)
+    config = yaml.safe_load(SMALL_CONFIG.read_text())
+    config["dataset"] = {"root": str(root), "splits": ["train", "test"], "protocol": "auto"}
+    config["preview"] = {"sequences": 1, "frames": 2}
+    (tmp_path / "half.yaml").write_text(yaml.safe_dump(config))
+    snakemake(tmp_path, "all", "--configfile", str(tmp_path / "half.yaml"))
+    results = tmp_path / "results"
+    # Crops only from the first halves (TUD-Campus: 71 frames, 1..36 learnt, 37..71 tracked).
+    crops = pd.read_parquet(results / "crops" / "TUD-Campus.parquet", columns=["frame"])
+    assert crops["frame"].max() <= 36
+    tracked = pd.read_csv(results / "tracking" / "msdoas" / "TUD-Campus.txt", header=None)
+    assert tracked[0].min() >= 37 and tracked[0].max() <= 71
+    table = pd.read_csv(results / "tables" / "mot_msdoas.csv", index_col=0)
+    assert list(table.index) == ["TUD-Campus", "TUD-Stadtmitte", "OVERALL"]
+    assert {"IDP", "IDR", "IDF1", "HOTA"} <= set(table.columns)
+    assert table[["IDP", "IDR"]].notna().all().all() and (table["GT"] > 0).all()
+    # The gt cut to the tracked halves: every gt row of the export lies there.
+    export = results / "trackeval" / "gt" / "mot_challenge" / "MOT17-tracked"
+    gt = pd.read_csv(export / "TUD-Campus" / "gt" / "gt.txt", header=None)
+    assert gt[0].min() >= 37
+    import zipfile
+    with zipfile.ZipFile(results / "submission" / "msdoas.zip") as packed:
+        assert packed.namelist() == ["MOT17-02-FRCNN.txt"]

@@ -89,12 +89,16 @@ def _kept_features(seq: mot.Sequence, det: pd.DataFrame, keep: np.ndarray,
 def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: TrackerSettings,
                    features_file: Path | None = None, head: Path | None = None,
                    embed_here: EmbedHere | None = None, threads: int = 1,
-                   progress: bool = True) -> pd.DataFrame:
-    """Track one sequence folder with one variant and write ``out`` (MOTChallenge results)."""
+                   progress: bool = True, frames: mot.FrameRange | None = None
+                   ) -> pd.DataFrame:
+    """Track one sequence folder with one variant and write ``out`` (MOTChallenge results);
+    ``frames``: only those (the tracked half of the half protocol), frame numbers kept."""
     started = time.perf_counter()
     seq = mot.load_sequence(sequence_dir)
     det = seq.read_det()
-    keep = det["score"].to_numpy() >= settings.low_score
+    first, last = frames or (1, seq.info.seq_length)
+    frame = det["frame"].to_numpy()
+    keep = (det["score"].to_numpy() >= settings.low_score) & (frame >= first) & (frame <= last)
     features = None
     if variant != MOTION:
         features = _kept_features(seq, det, keep, features_file, embed_here, progress)
@@ -110,12 +114,13 @@ def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: Tracke
         model = load_head(head)
     embedded = time.perf_counter()
     tracker = Tracker(settings, variant, model)
-    results = track_detections(tracker, det, features, seq.info.seq_length, progress=progress,
+    results = track_detections(tracker, det, features, last, progress=progress,
                                desc=f"{variant} {seq.name}")
     done = time.perf_counter()
     mot.write_results(out, results)
+    # The frames before ``first`` have no detections: no tracks, next to no time.
     log.info("%s %s: %d frames, %d detections, %d result boxes, %d tracks; association "
-             "%.0f frames/s (%.1f s before it)", variant, seq.name, seq.info.seq_length,
+             "%.0f frames/s (%.1f s before it)", variant, seq.name, last - first + 1,
              len(det), len(results), results["id"].nunique(),
-             seq.info.seq_length / max(done - embedded, 1e-9), embedded - started)
+             (last - first + 1) / max(done - embedded, 1e-9), embedded - started)
     return results

@@ -12,6 +12,7 @@ rule crops:
     params:
         code=code_version("crops"),
         sequence_dir=lambda w: UNIQUE_BY_BASE[w.seq].path,
+        frames=lambda w: UNIQUE_BY_BASE[w.seq].frame_range,  # the learning half, or all
         settings=settings_json(config, "crops"),
     threads: 1
     resources:
@@ -23,7 +24,7 @@ rule crops:
         "results/logs/crops/{seq}.log",
     shell:
         "python -m msdoas crops --threads {threads} --sequence-dir {params.sequence_dir:q} --out {output:q}"
-        " --settings {params.settings:q} 2> {log:q}"
+        " --frame-range {params.frames} --settings {params.settings:q} 2> {log:q}"
 
 
 rule identity_split:

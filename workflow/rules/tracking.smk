@@ -11,7 +11,9 @@ from msdoas.mot import preferred_detector
 TRACKED = {ref.name: ref for ref in pipeline.tracked_sequences(config)}
 TRACKED_BY_BASE = pipeline.group_by_base(TRACKED.values())
 # Sequences whose detections are embedded: the tracked ones and the tune target's.
-EMBEDDED_BY_BASE = pipeline.group_by_base([*TRACKED.values(), *VALIDATION_SEQUENCES])
+# (By name: the half protocol tracks and tunes on parts of the same folders.)
+EMBEDDED_BY_BASE = pipeline.group_by_base(
+    {ref.name: ref for ref in [*VALIDATION_SEQUENCES, *TRACKED.values()]}.values())
 VARIANTS = config["tracker"]["variants"]
 TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
 OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
@@ -90,6 +92,7 @@ rule track:
     params:
         code=code_version("track"),
         sequence_dir=lambda w: TRACKED[w.seq].path,
+        frames=lambda w: TRACKED[w.seq].frame_range,  # the tracked half, or all
         settings=lambda w: settings_json(config, "track", sequence=TRACKED[w.seq].name,
                                          variant=w.variant),
         options=tracking_options,
@@ -104,7 +107,8 @@ rule track:
         "results/logs/tracking/{variant}/{seq}.log",
     shell:
         "python -m msdoas track --threads {threads} --variant {wildcards.variant} --sequence-dir"
-        " {params.sequence_dir:q} {params.options} --settings {params.settings:q}"
+        " {params.sequence_dir:q} --frame-range {params.frames} {params.options}"
+        " --settings {params.settings:q}"
         " --out {output:q} 2> {log:q}"
 
 
@@ -120,6 +124,7 @@ rule mot_metrics:
     params:
         code=code_version("mot-metrics"),
         dirs=[ref.path for ref in TRACKED.values()],
+        frames=[ref.frame_range for ref in TRACKED.values()],
     threads: 1
     resources:
         mem_mb=2000,
@@ -130,6 +135,7 @@ rule mot_metrics:
         "results/logs/tracking/metrics_{variant}.log",
     shell:
         "python -m msdoas mot-metrics --threads {threads} --results {input.results:q} --sequence-dirs {params.dirs:q}"
+        " --frame-ranges {params.frames}"
         " --title 'Tracker {wildcards.variant}' --out-csv {output.csv:q} --out-md {output.md:q}"
         " 2> {log:q}"
 
@@ -146,6 +152,7 @@ rule trackeval_export:
         code=code_version("trackeval-export"),
         variants=VARIANTS,
         dirs=[ref.path for ref in TRACKED.values()],
+        frames=[ref.frame_range for ref in TRACKED.values()],
         benchmark=pipeline.benchmark_name(config),
     threads: 1
     resources:
@@ -157,7 +164,8 @@ rule trackeval_export:
         "results/logs/tracking/trackeval_export.log",
     shell:
         "python -m msdoas trackeval-export --results {input.results:q} --variants"
-        " {params.variants} --sequence-dirs {params.dirs:q} --benchmark {params.benchmark:q}"
+        " {params.variants} --sequence-dirs {params.dirs:q} --frame-ranges {params.frames}"
+        " --benchmark {params.benchmark:q}"
         " --out {output:q} 2> {log:q}"
 
 
@@ -215,6 +223,7 @@ if TRACKED:
         params:
             code=code_version("overlay"),
             sequence_dir=TRACKED[OVERLAY_SEQUENCE].path,
+            first=(TRACKED[OVERLAY_SEQUENCE].frames or (1,))[0],  # where its tracking starts
             settings=settings_json(config, "overlay"),
         threads: 1
         resources:
@@ -226,4 +235,5 @@ if TRACKED:
             "results/logs/tracking/overlay.log",
         shell:
             "python -m msdoas overlay --sequence-dir {params.sequence_dir:q} --results"
-            " {input.results:q} --settings {params.settings:q} --out {output:q} 2> {log:q}"
+            " {input.results:q} --first-frame {params.first} --settings {params.settings:q}"
+            " --out {output:q} 2> {log:q}"

@@ -36,6 +36,7 @@ rule tune_tracker:
     params:
         code=code_version("tune"),
         dirs=[ref.path for ref in VALIDATION_SEQUENCES],
+        frames=[ref.frame_range for ref in VALIDATION_SEQUENCES],
         settings=settings_json(config, "tune",
                                sequences=[ref.name for ref in VALIDATION_SEQUENCES]),
         options=tuning_options,
@@ -49,7 +50,8 @@ rule tune_tracker:
         "results/logs/tuning/{variant}.log",
     shell:
         "python -m msdoas tune --threads {threads} --variant {wildcards.variant}"
-        " --sequence-dirs {params.dirs:q} {params.options} --settings {params.settings:q}"
+        " --sequence-dirs {params.dirs:q} --frame-ranges {params.frames} {params.options}"
+        " --settings {params.settings:q}"
         " --out {output:q} 2> {log:q}"
 
 
@@ -90,4 +92,5 @@ else:
         """Nothing to tune on: say so instead of a missing-input error."""
         shell:
             "echo 'tune: no validation sequences: the synthetic default has them in val/"
-            " (synth.val_sequences); a real root has none yet' >&2; exit 1"
+            " (synth.val_sequences), the half protocol in the train sequences' learning"
+            " halves; this dataset has neither' >&2; exit 1"

@@ -31,6 +31,13 @@ properties:
         minItems: 1
         uniqueItems: true
         items: {type: string, minLength: 1}
+      protocol:
+        description: >
+          identity: track and score the test folder's sequences (they have gt: the synthetic
+          default); half: learn from the first half of each train sequence's frames and track
+          and score the second ("MOT17 val-half", as ByteTrack, OC-SORT and BoT-SORT report);
+          auto (default): half for a real root none of whose non-train sequences has gt.
+        enum: [auto, identity, half]
   synth:
     description: The synthetic default (used only when dataset.root is null).
     type: object
