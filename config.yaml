@@ -124,11 +124,12 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   variant_settings:      # per-variant values of the keys above: the tune target's winners
                          # (results/tuning/best.yaml, chosen on the val/ sequences from
                          # the values above; README: Tracking)
-    msdoas: {appearance_weight: 0.3, coast_frames: 5, max_age: 60, max_cost: 0.7,
-             min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
-    ssdoas: {appearance_weight: 0.3, coast_frames: 5, max_age: 60, max_cost: 0.7,
-             min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.3}
-    motion: {coast_frames: 5, max_age: 60, max_cost: 0.7, min_hits: 2, tentative_iou: 0.5}
+    msdoas: {appearance_weight: 0.3, coast_frames: 5, gating: true, max_age: 60,
+             max_cost: 0.7, min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
+    ssdoas: {appearance_weight: 0.3, coast_frames: 5, gating: true, max_age: 60,
+             max_cost: 0.7, min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.3}
+    motion: {coast_frames: 5, gating: false, max_age: 60, max_cost: 0.7, min_hits: 2,
+             tentative_iou: 0.3}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
 
@@ -141,5 +142,6 @@ tuning:                  # snakemake --cores 2 tune: settings tried on the valid
     max_age: [30, 60]
     coast_frames: [0, 2, 5, 8]
     tentative_iou: [0.3, 0.5]
+    gating: [true, false]
     reid_similarity: [0.8, 0.9, 0.95]
   rounds: 2
