@@ -258,11 +258,10 @@ def export_trackeval(tracker_results: Mapping[str, list[Path]], sequence_dirs: l
             if not seq.has_gt:
                 continue
             (gt_root / seq.name / "gt").mkdir(parents=True)
-            if frames is None:
-                shutil.copyfile(seq.gt_path, gt_root / seq.name / "gt" / "gt.txt")
-            else:
-                mot.write_gt(gt_root / seq.name / "gt" / "gt.txt",
-                             mot.cut_frames(seq.read_gt(), frames))
+            # As read (a MOT15 gt in MOT17's 9 columns, class 1, as the tables score it, so
+            # that TrackEval's MOT17 preprocessing accepts it), cut to the scored frames.
+            mot.write_gt(gt_root / seq.name / "gt" / "gt.txt",
+                         mot.cut_frames(seq.read_gt(), frames))
             shutil.copyfile(seq.path / "seqinfo.ini", gt_root / seq.name / "seqinfo.ini")
             scored.append(seq.name)
         staging_seqmaps = staging / "gt" / "mot_challenge" / "seqmaps"
