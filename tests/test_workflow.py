@@ -155,10 +155,11 @@ def test_small_run_then_incremental_rebuilds(small_run):
         "mot_metrics": 1, **tracking}
     # A tracker setting reruns only tracking and its metrics; a variant's own setting
     # only that variant's track jobs.
-    assert dry_run_with("tracker", "max_age", 10) == {"track": 9, "mot_metrics": 3,
-                                                      **tracking}
+    assert dry_run_with("tracker", "min_iou", 0.2) == {"track": 9, "mot_metrics": 3,
+                                                       **tracking}
     assert dry_run_with("tracker", "variant_settings", {"motion": {"max_cost": 0.8}}) == {
-        "track": 3, "mot_metrics": 1, **tracking}
+        "track": 3, "mot_metrics": 1, "mot_comparison": 1, "trackeval_export": 1,
+        "benchmark_table": 1, "all": 1}  # the overlay shows msdoas: not rerun
     # Each job's settings are only what it reads (msdoas.settings): the overlay's frames
     # rerun the overlay alone.
     assert dry_run_with("tracker", "overlay_frames", 10) == {"tracking_overlay": 1,
@@ -221,30 +222,34 @@ def test_tune_runs_on_the_small_run_and_its_winners_paste_into_the_config(small_
                         keep_default_na=False)
     assert set(table["variant"]) == {"msdoas", "ssdoas", "motion"}
     assert (table.groupby("variant")["chosen"].sum() == 1).all()
-    assert (table.groupby("variant").size() == 3).all()  # the start, one other min_hits, one other coast
+    # (The small config's grid keys add to config.yaml's: Snakemake merges config files.)
+    assert (table.groupby("variant").size() >= 3).all()
     best = yaml.safe_load((tmp_path / "results" / "tuning" / "best.yaml").read_text())
     edited = yaml.safe_load(SMALL_CONFIG.read_text())
     edited["tracker"].update(best["tracker"])
     (tmp_path / "tuned.yaml").write_text(yaml.safe_dump(edited))
     rerun = job_counts(snakemake(tmp_path, "-n", "tune", "all", "--configfile",
                                  str(tmp_path / "tuned.yaml")).stdout)
-    # The winners change track jobs (only those whose variant's settings changed), never
-    # the search: tune starts from the shared settings.
-    assert "tune_tracker" not in rerun and "track" in rerun
+    # The winners change track jobs (those whose variant's settings changed) and what reads
+    # them, never the search (tune starts from the shared settings) nor anything learnt.
+    assert "tune_tracker" not in rerun
+    assert set(rerun) <= {"track", "mot_metrics", "mot_comparison", "trackeval_export",
+                          "tracking_overlay", "benchmark_table", "all"}
     log = (tmp_path / "results" / "logs" / "tuning" / "msdoas.log").read_text()
     assert "trial 0 (the configured settings)" in log
 
 
 def test_nested_command_line_overrides_reach_the_jobs(tmp_path):
-    """``--config tracker='{appearance_weight: 0.5}'`` (Snakemake hands the nested value over
-    as the string '0.5') is parsed as the schema's number and reaches the track jobs."""
+    """``--config tracker='{iou_threshold: 0.6}'`` (Snakemake hands the nested value over
+    as the string '0.6') is parsed as the schema's number and reaches the track jobs; a
+    variant's own value (``tracker.variant_settings``) is set the same way, one level down."""
     target = "results/tracking/msdoas/SYN-08-FRCNN.txt"
     out = snakemake(tmp_path, "-n", "-p", target, "--config",
-                    "tracker={appearance_weight: 0.5, gating: false}")
-    assert '"appearance_weight": 0.5' in out.stdout and '"gating": false' in out.stdout
+                    "tracker={iou_threshold: 0.6, reid: false}")
+    assert '"iou_threshold": 0.6' in out.stdout and '"reid": false' in out.stdout
     quoted = snakemake(tmp_path, "-n", "-p", target, "--config",
-                       'tracker={"max_age": "12"}')
-    assert '"max_age": 12' in quoted.stdout
+                       'tracker={"variant_settings": {"msdoas": {"max_age": "12"}}}')
+    assert '"max_age": 12' in quoted.stdout and '"appearance_weight": 0.3' in quoted.stdout
 
 
 def test_paths_with_spaces_and_quotes_run(tmp_path, real_root):
@@ -264,8 +269,7 @@ def test_paths_with_spaces_and_quotes_run(tmp_path, real_root):
     config.write_text(yaml.safe_dump({
         "dataset": {"root": str(root), "splits": ["train"]},
         "preview": {"sequences": 1, "frames": 2},
-        "tracker": {"splits": ["test"], "variants": ["motion"],
-                    "real_sequences": [str(root / "train" / "TUD-Campus")]}}))
+        "tracker": {"splits": ["test"], "variants": ["motion"]}}))
     workdir = tmp_path / "work dir"
     workdir.mkdir()
     targets = ["results/preview/TUD-Campus.jpg", "results/crops/TUD-Stadtmitte.parquet",

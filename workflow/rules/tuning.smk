@@ -6,6 +6,10 @@ TUNING_TABLES = expand("results/tuning/{variant}.csv", variant=VARIANTS)
 
 
 def tuning_inputs(wildcards):
+    if not VALIDATION_SEQUENCES:
+        raise ValueError("tune: no validation sequences: the synthetic default has them in "
+                         "val/ (synth.val_sequences), the half protocol in the train "
+                         "sequences' learning halves; this dataset has neither")
     inputs = {"seqinfo": [ref.seqinfo for ref in VALIDATION_SEQUENCES],
               "gt": [ref.gt for ref in VALIDATION_SEQUENCES]}
     if wildcards.variant != "motion":
@@ -78,19 +82,8 @@ rule tuning_table:
         " --out-md {output.md:q} --out-yaml {output.best:q} 2> {log:q}"
 
 
-if VALIDATION_SEQUENCES:
-
-    rule tune:
-        """The tracker settings chosen on the validation sequences: results/tuning/best.yaml
-        (copy it into config.yaml's tracker.variant_settings to use them)."""
-        input:
-            rules.tuning_table.output,
-
-else:
-
-    rule tune:
-        """Nothing to tune on: say so instead of a missing-input error."""
-        shell:
-            "echo 'tune: no validation sequences: the synthetic default has them in val/"
-            " (synth.val_sequences), the half protocol in the train sequences' learning"
-            " halves; this dataset has neither' >&2; exit 1"
+rule tune:
+    """The tracker settings chosen on the validation sequences: results/tuning/best.yaml
+    (copy it into config.yaml's tracker.variant_settings to use them)."""
+    input:
+        rules.tuning_table.output,
