@@ -7,6 +7,7 @@ rules see the same :class:`SequenceRef` list and the same MOTChallenge paths.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -73,8 +74,19 @@ def sequences(config: dict[str, Any]) -> list[SequenceRef]:
         return [SequenceRef(split=p.split, name=f"{p.name}-{d}", base=p.name, detector=d,
                             path=f"{SYNTH_ROOT}/{p.split}/{p.name}-{d}")
                 for p in plan_sequences(settings, config["seed"]) for d in settings.detectors]
-    found = mot.discover_sequences(config["dataset"]["root"], config["dataset"]["splits"])
+    found = _discovered(config)
     return [_ref(s) for s in found]
+
+
+def _discovered(config: dict[str, Any]) -> list[mot.Sequence]:
+    """The real root's sequences: every question the DAG asks (what is learnt, tracked,
+    tuned on, the protocol) reads the same folders, so they are read once."""
+    return _discover(str(config["dataset"]["root"]), tuple(config["dataset"]["splits"]))
+
+
+@functools.lru_cache(maxsize=8)
+def _discover(root: str, splits: tuple[str, ...]) -> list[mot.Sequence]:
+    return mot.discover_sequences(root, splits)
 
 
 def _ref(seq: mot.Sequence, split: str | None = None) -> SequenceRef:
@@ -133,7 +145,7 @@ def unique_sequences(config: dict[str, Any]) -> list[SequenceRef]:
     if is_synthetic(config):
         primary = mot.preferred_detector(synth_settings(config).detectors)
         return [ref for ref in sequences(config) if ref.detector == primary]
-    found = mot.discover_sequences(config["dataset"]["root"], config["dataset"]["splits"])
+    found = _discovered(config)
     return [_ref(s) for s in mot.unique_sequences(found)]
 
 

@@ -74,6 +74,7 @@ def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant:
     from msdoas import mot
     from msdoas.features import read_detection_features
     from msdoas.tracking.appearance import MOTION
+    from msdoas.tracking.run import tracked_rows
     data = _Validation([], [], [], [], [])
     for k, folder in enumerate(sequence_dirs):
         seq = mot.load_sequence(folder)
@@ -82,10 +83,8 @@ def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant:
         if seq.name not in settings.sequences:
             raise MsdoasError(f"--settings names no track settings for {seq.name}")
         det = seq.read_det()
-        first, last = frame_ranges[k] or (1, seq.info.seq_length)
-        frame = det["frame"].to_numpy()
-        keep = ((det["score"].to_numpy() >= settings.sequences[seq.name]["low_score"])
-                & (frame >= first) & (frame <= last))
+        keep, (_, last) = tracked_rows(det, settings.sequences[seq.name]["low_score"],
+                                       frame_ranges[k], seq.info.seq_length)
         features = None
         if variant != MOTION:
             features = read_detection_features(features_files[k], det)[keep]

@@ -35,11 +35,14 @@ def settled_pairs(feasible: np.ndarray, overlap: np.ndarray, appearance_weight: 
     return lone & (always | never)
 
 
-def feasible_pairs(overlap: np.ndarray, min_iou: float, gating_pairs=None) -> np.ndarray:
-    """(A, N) bool: pairs with IoU >= ``min_iou`` and, given ``gating_pairs(rows, cols)``
-    (the squared Mahalanobis distances of those pairs), inside the chi-square 95% gate;
-    the gate is computed only for the pairs the IoU leaves."""
+def feasible_pairs(overlap: np.ndarray, min_iou: float, gating_pairs=None,
+                   rows_allowed: np.ndarray | None = None) -> np.ndarray:
+    """(A, N) bool: pairs of the ``rows_allowed`` (default all) with IoU >= ``min_iou``
+    and, given ``gating_pairs(rows, cols)`` (the squared Mahalanobis distances of those
+    pairs), inside the chi-square 95% gate; the gate is computed only for the pairs left."""
     feasible = overlap >= min_iou
+    if rows_allowed is not None:
+        feasible &= rows_allowed[:, None]
     if gating_pairs and feasible.any():
         rows, cols = np.nonzero(feasible)
         outside = gating_pairs(rows, cols) > CHI2_95_4DOF

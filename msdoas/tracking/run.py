@@ -64,6 +64,16 @@ def track_detections(tracker: Tracker, det: pd.DataFrame, features: np.ndarray |
                          "score": shown_scores})
 
 
+def tracked_rows(det: pd.DataFrame, low_score: float, frames: mot.FrameRange | None,
+                 seq_length: int) -> tuple[np.ndarray, mot.FrameRange]:
+    """The det rows a tracking run sees (score >= ``low_score``, inside ``frames``) as a
+    mask, and the frame range it runs over (all of the sequence for None)."""
+    first, last = frames or (1, seq_length)
+    frame = det["frame"].to_numpy()
+    return ((det["score"].to_numpy() >= low_score) & (frame >= first) & (frame <= last),
+            (first, last))
+
+
 def _kept_features(seq: mot.Sequence, det: pd.DataFrame, keep: np.ndarray,
                    features_file: Path | None, embed_here: EmbedHere | None,
                    progress: bool) -> np.ndarray:
@@ -96,9 +106,7 @@ def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: Tracke
     started = time.perf_counter()
     seq = mot.load_sequence(sequence_dir)
     det = seq.read_det()
-    first, last = frames or (1, seq.info.seq_length)
-    frame = det["frame"].to_numpy()
-    keep = (det["score"].to_numpy() >= settings.low_score) & (frame >= first) & (frame <= last)
+    keep, (first, last) = tracked_rows(det, settings.low_score, frames, seq.info.seq_length)
     features = None
     if variant != MOTION:
         features = _kept_features(seq, det, keep, features_file, embed_here, progress)

@@ -116,8 +116,8 @@ class Tracker:
         # 2. First stage: confirmed tracks (lost ones too) against the high-score
         #    detections, by appearance and motion, inside the gate.
         feasible = feasible_pairs(overlaps[:, high], s.min_iou, s.gating and partial(
-            self.kalman.gating_pairs, self.state.mean, projected_cov, measured[high]))
-        feasible[~self.state.confirmed] = False
+            self.kalman.gating_pairs, self.state.mean, projected_cov, measured[high]),
+            self.state.confirmed)
         cost = self._first_stage_cost(feasible, overlaps[:, high], high)
         rows, cols, left_tracks, left_high = assign(np.where(feasible, cost, np.inf),
                                                     s.max_cost)
