@@ -75,16 +75,21 @@ tracklets:               # feature-tracklet sets I-V (results/tracklets/{TR,VAL,
 
 head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1..5}.pt)
   hidden: 128            # LSTM hidden size: the agent feature F(a)
-  contrast: evidence     # evidence: interaction + the T single-shot distances of x0 to x1..xT
+  contrast: coherence    # coherence: evidence + a set branch over the history's elements (each
+                         # x_i's distance to x0, its mean and least distance to the other x_j,
+                         # its recency) -> shared ReLU layer, mean and max, ReLU -> 2 logits;
+                         # evidence: interaction + the T single-shot distances of x0 to x1..xT
                          # (sorted, and x1..x3 in order) -> hidden ReLU -> 2 logits, added;
                          # interaction: [p, F(a), |p-F(a)|, p*F(a)] -> hidden ReLU -> 2 logits,
                          # with p = W F(d); concat: the paper's literal (separable) layer
   contrast_hidden: 64    # hidden units of the interaction contrast layer
   evidence_hidden: 32    # hidden units of the evidence layer
-  epochs: 8              # the epoch with the best VALi accuracy is kept
+  coherence_hidden: 32   # hidden units of the coherence branch (per element and after pooling)
+  optimizer: adam        # adam, or adagrad (the paper's; lr 0.05, weight_decay 0.0005 there)
+  epochs: 12             # the epoch with the best VALi accuracy is kept
   batch_size: 128
-  lr: 0.05               # Adagrad
-  weight_decay: 0.0005   # as the paper
+  lr: 0.005
+  weight_decay: 0        # L2 weight decay (the paper's 0.0005 costs Adam 0.2 points on VAL4)
   bf16: auto             # bf16 autocast in training: auto (where native), true, false
   per_set: {}            # overrides for single heads, e.g. {TR3: {lr: 0.1, epochs: 12}}
 
@@ -124,8 +129,8 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   variant_settings:      # per-variant values of the keys above: the tune target's winners
                          # (results/tuning/best.yaml, chosen on the val/ sequences from
                          # the values above; README: Tracking)
-    msdoas: {appearance_weight: 0.3, coast_frames: 5, gating: true, max_age: 60,
-             max_cost: 0.7, min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
+    msdoas: {appearance_weight: 0.4, coast_frames: 5, gating: true, max_age: 60,
+             max_cost: 0.8, min_hits: 2, reid_similarity: 0.95, tentative_iou: 0.5}
     ssdoas: {appearance_weight: 0.3, coast_frames: 5, gating: true, max_age: 60,
              max_cost: 0.7, min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.3}
     motion: {coast_frames: 5, gating: false, max_age: 60, max_cost: 0.7, min_hits: 2,

@@ -37,3 +37,24 @@ def evidence_from_squared(squared: np.ndarray) -> np.ndarray:
     contrast): 1 - single-shot DoAS, sorted, then x1..x3 in order."""
     distance = np.tanh(np.maximum(squared, 0.0) / 2.0).astype(np.float32)
     return np.concatenate([np.sort(distance, axis=1), distance[:, :ORDERED_EVIDENCE]], axis=1)
+
+
+def history_coherence_from_squared(within: np.ndarray) -> np.ndarray:
+    """(A, T, T) squared distances between a track's last T features, most recent first ->
+    (A, T, 3): each element's mean and least tanh(d^2 / 2) to the other elements, and its
+    recency i / T, as :func:`msdoas.head.history_coherence` computes them in training."""
+    count, T = within.shape[:2]
+    distance = np.tanh(np.maximum(within, 0.0) / 2.0).astype(np.float32)
+    others = ~np.eye(T, dtype=bool)
+    mean = (distance * others).sum(-1) / (T - 1)
+    least = np.where(others, distance, np.inf).min(-1)
+    recency = np.broadcast_to(np.arange(T, dtype=np.float32) / T, (count, T))
+    return np.stack([mean, least, recency], -1).astype(np.float32)
+
+
+def coherence_from_squared(squared: np.ndarray, coherence: np.ndarray) -> np.ndarray:
+    """(P, T) squared distances of each pair's detection to its track's last T features and
+    the (P, T, 3) :func:`history_coherence_from_squared` of that track -> (P, T, 4), the
+    coherence elements of :func:`msdoas.head.coherence_elements`."""
+    distance = np.tanh(np.maximum(squared, 0.0) / 2.0).astype(np.float32)
+    return np.concatenate([distance[..., None], coherence], -1)

@@ -102,14 +102,16 @@ def test_a_small_training_beats_chance_and_the_literal_head_does_not():
     train = bank.resolve(_set(crops, identities, "train", 4, 3000, 1))
     val = bank.resolve(_set(crops, identities, "val", 4, 600, 2))
     test = bank.resolve(_set(crops, identities, "test", 4, 1000, 3))
-    settings = HeadSettings(hidden=16, contrast_hidden=16, epochs=5, batch_size=64, lr=0.05)
-    assert settings.contrast == "evidence"  # the default
-    for contrast in ("evidence", "interaction"):
-        trained = HeadSettings(**{**settings.__dict__, "contrast": contrast})
+    settings = HeadSettings(hidden=16, contrast_hidden=16, epochs=5, batch_size=64, lr=0.005)
+    assert settings.contrast == "coherence" and settings.optimizer == "adam"  # the defaults
+    paper = {"optimizer": "adagrad", "lr": 0.05, "weight_decay": 0.0005}  # Algorithm 1's
+    for contrast, optimiser in (("coherence", {}), ("evidence", {}), ("coherence", paper),
+                                ("interaction", paper)):
+        trained = HeadSettings(**{**settings.__dict__, "contrast": contrast, **optimiser})
         head, history = train_head(bank, train, val, trained, seed=0, progress=False)
         assert history["train_loss"].iloc[-1] < history["train_loss"].iloc[0]
         accuracy, _ = max_accuracy(score(head, bank, test), test.label)
-        assert accuracy > 0.8, contrast
+        assert accuracy > 0.8, (contrast, optimiser)
     literal_settings = HeadSettings(**{**settings.__dict__, "contrast": "concat"})
     literal, _ = train_head(bank, train, val, literal_settings, seed=0, progress=False)
     literal_accuracy, _ = max_accuracy(score(literal, bank, test), test.label)
@@ -140,11 +142,12 @@ def test_head_files_round_trip_and_refuse_a_mismatch(tmp_path):
         load_head(tmp_path / "truncated.pt")
 
 
-@pytest.mark.parametrize("contrast", ["evidence", "interaction", "concat", "distances"])
+@pytest.mark.parametrize("contrast",
+                         ["coherence", "evidence", "interaction", "concat", "distances"])
 def test_score_projects_each_feature_once_and_matches_the_forward(contrast):
     torch.manual_seed(4)
     head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast=contrast, memory=T)).eval()
-    if contrast == "evidence":
+    if contrast in ("evidence", "coherence"):
         with torch.no_grad():  # its LSTM branch starts silent: give it weights
             torch.nn.init.normal_(head.fc[2].weight)
     rng = np.random.default_rng(4)
@@ -174,6 +177,54 @@ def test_evidence_is_the_sorted_single_shot_distances_then_the_latest_three():
     np.testing.assert_allclose(got[:, T:], distance[:, :3], rtol=1e-5)
     squared = np.square(history - x0[:, None]).sum(-1)
     np.testing.assert_allclose(evidence_from_squared(squared), got, rtol=1e-5, atol=1e-6)
+
+
+def test_coherence_elements_are_each_distance_to_x0_and_to_the_rest_of_the_history():
+    """Per element x_i: tanh(||x0 - xi||^2 / 2), the mean and the least tanh(||xi - xj||^2
+    / 2) over j != i, and i / T; the tracker's NumPy path (from squared distances) agrees."""
+    from msdoas.doas import coherence_from_squared, history_coherence_from_squared
+    from msdoas.head import coherence_elements
+    rng = np.random.default_rng(3)
+    x0 = rng.normal(size=(2, D)).astype(np.float32) / 4
+    history = rng.normal(size=(2, T, D)).astype(np.float32) / 4
+    history[1, 2] = history[1, 5]  # two identical elements: each one's least distance is 0
+    got = coherence_elements(torch.from_numpy(x0), torch.from_numpy(history)).numpy()
+    assert got.shape == (2, T, 4)
+    for b in range(2):
+        for i in range(T):
+            to_others = [np.tanh(np.square(history[b, i] - history[b, j]).sum() / 2)
+                         for j in range(T) if j != i]
+            want = [np.tanh(np.square(x0[b] - history[b, i]).sum() / 2), np.mean(to_others),
+                    np.min(to_others), i / T]
+            np.testing.assert_allclose(got[b, i], want, rtol=1e-4, atol=1e-5)
+    assert got[1, 2, 2] < 1e-5 and got[1, 5, 2] < 1e-5
+    within = np.square(history[:, :, None] - history[:, None]).sum(-1)
+    squared = np.square(history - x0[:, None]).sum(-1)
+    mirrored = coherence_from_squared(squared, history_coherence_from_squared(within))
+    np.testing.assert_allclose(mirrored, got, rtol=1e-4, atol=1e-5)
+
+
+def test_the_coherence_branch_tells_the_agent_from_its_intruders():
+    """Two histories whose sorted distances to x0 are the same: x0 matches 4 of 15
+    elements. In the first those 4 are the agent (they agree with each other and with the
+    rest); in the second they are intruders that agree with nothing else. Only the
+    coherence elements differ, so only a coherence head can tell the two apart."""
+    from msdoas.head import coherence_elements, evidence
+    rng = np.random.default_rng(5)
+    agent, other = rng.normal(size=(2, D)).astype(np.float32)
+    x0 = agent + 0.05 * rng.normal(size=D).astype(np.float32)
+    strangers = rng.normal(size=(11, D)).astype(np.float32)
+    near = agent + 0.05 * rng.normal(size=(4, D)).astype(np.float32)
+    # History A: the 4 near x0 plus 11 strangers who each differ. History B: the same
+    # 4 near x0 as intruders and 11 crops of one other person (the mode, the agent).
+    a = np.concatenate([near, strangers])
+    b = np.concatenate([near, other + 0.05 * rng.normal(size=(11, D)).astype(np.float32)])
+    a, b = (torch.from_numpy(np.roll(h, 3, axis=0))[None] for h in (a, b))
+    x = torch.from_numpy(x0)[None]
+    torch.testing.assert_close(evidence(x, a), evidence(x, b))
+    ea, eb = coherence_elements(x, a), coherence_elements(x, b)
+    # The 11 of B agree with each other; A's strangers do not.
+    assert eb[0, :, 1].median() < ea[0, :, 1].median()
 
 
 def test_the_distance_baseline_has_no_lstm_and_reads_only_the_evidence():

@@ -435,15 +435,17 @@ def test_unchanged_histories_are_not_encoded_again(lstm_batches):
     assert lstm_batches == [8]  # one batch for the two matched tracks
 
 
-@pytest.mark.parametrize("contrast", ["evidence", "interaction", "concat"])
+@pytest.mark.parametrize("contrast", ["coherence", "evidence", "interaction", "concat"])
 def test_cached_projections_give_the_heads_own_doas(contrast):
-    """The tracker keeps projected features (and, for the evidence contrast, the raw last T
-    features and their norms) and splits the FC layers; the DoAS it uses must equal the
-    head's plain forward pass over the raw last-T features."""
+    """The tracker keeps projected features (and, for the evidence contrasts, the raw last
+    T features and their norms; for the coherence one, their squared distances, updated a
+    slot at a time as the ring wraps) and splits the FC layers; the DoAS it uses must equal
+    the head's plain forward pass over the raw last-T features."""
     torch.manual_seed(1)
     head = MSDoASHead(HeadArch(feature_dim=12, hidden=6, contrast=contrast,
-                               contrast_hidden=5, memory=4, evidence_hidden=3)).eval()
-    if contrast == "evidence":
+                               contrast_hidden=5, memory=4, evidence_hidden=3,
+                               coherence_hidden=4)).eval()
+    if contrast in ("evidence", "coherence"):
         with torch.no_grad():  # its LSTM branch starts silent: give it weights
             torch.nn.init.normal_(head.fc[2].weight)
     rng = np.random.default_rng(1)

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msdoas.doas import evidence_from_squared, single_shot_doas_matrix
+from msdoas.doas import (coherence_from_squared, evidence_from_squared,
+                         history_coherence_from_squared, single_shot_doas_matrix)
 from msdoas.tracking.state import RowArrays
 
 MOTION, SINGLE_SHOT, MULTI_SHOT = "motion", "ssdoas", "msdoas"
@@ -126,6 +127,7 @@ class MultiShot(MotionOnly):
         self.memory: AgentMemory | None = None
         self.encoded = self.entries = None
         self.evidence = self.scorer.arch.uses_evidence
+        self.coherence = self.scorer.arch.uses_coherence
         self.norms = np.zeros(0, np.float32)
 
     def begin_frame(self, features: np.ndarray | None) -> None:
@@ -155,16 +157,17 @@ class MultiShot(MotionOnly):
             pair_rows, pair_cols = np.nonzero(feasible[agent])
             similarity[agent[pair_rows], pair_cols] = self.scorer.pair_doas(
                 self.encoded[high[pair_cols]], memory.agent[agent[pair_rows]],
-                self._evidence(agent, high, pair_rows, pair_cols))
+                *self._evidence(agent, high, pair_rows, pair_cols))
         return similarity
 
     def _evidence(self, agent: np.ndarray, high: np.ndarray, pair_rows: np.ndarray,
-                  pair_cols: np.ndarray) -> np.ndarray | None:
-        """(P, T + 3) evidence of the pairs: squared distances of each detection to the
-        track's last T features by one product, ||x||^2 + ||d||^2 - 2 x.d, put most
-        recent first (the raw features are a ring: a hit writes one row, shifts none)."""
+                  pair_cols: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(P, T + 3) evidence and (P, T, 4) coherence elements of the pairs (None where
+        the head reads none): squared distances of each detection to the track's last T
+        features by one product, ||x||^2 + ||d||^2 - 2 x.d, put most recent first (the raw
+        features are a ring: a hit writes one row, shifts none)."""
         if not self.evidence:
-            return None
+            return None, None
         memory, T = self.memory, self.memory_length
         raw = memory.raw[agent]  # (A', T, D)
         detections = self.features[high]
@@ -172,7 +175,16 @@ class MultiShot(MotionOnly):
         squared = memory.raw_norm[agent][:, :, None] + self.norms[high][None, None] - 2 * dots
         recent_first = (memory.newest[agent][:, None] - np.arange(T)) % T  # (A', T)
         slots = recent_first[pair_rows]
-        return evidence_from_squared(squared[pair_rows[:, None], slots, pair_cols[:, None]])
+        to_query = squared[pair_rows[:, None], slots, pair_cols[:, None]]
+        if not self.coherence:
+            return evidence_from_squared(to_query), None
+        # The history's own distances, only for the tracks with a pair to score (cheaper
+        # than keeping them up to date for every track on every hit).
+        tracks = np.arange(len(agent))[:, None]
+        ring, norms = raw[tracks, recent_first], memory.raw_norm[agent][tracks, recent_first]
+        within = norms[:, :, None] + norms[:, None] - 2 * np.matmul(ring, ring.transpose(0, 2, 1))
+        coherence = history_coherence_from_squared(within)[pair_rows]
+        return evidence_from_squared(to_query), coherence_from_squared(to_query, coherence)
 
     def _encode_stale(self, rows: np.ndarray) -> None:
         """F(a) of the tracks ``rows`` whose history changed since it was last encoded."""

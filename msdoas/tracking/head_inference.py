@@ -27,10 +27,10 @@ class HeadInference:
     def __init__(self, head: MSDoASHead, bf16: bool = False) -> None:
         if not head.arch.uses_lstm:
             raise ValueError(f"a {head.arch.contrast!r} head has no LSTM: the tracker needs a "
-                             "multi-shot head (contrast evidence, interaction or concat)")
+                             "multi-shot head (contrast coherence, evidence, interaction or concat)")
         self.arch = head.arch
         self.bf16 = bf16
-        self.interaction = head.arch.contrast in ("interaction", "evidence")
+        self.interaction = head.arch.contrast in ("interaction", "evidence", "coherence")
         lstm_dtype = torch.bfloat16 if bf16 else torch.float32
         with torch.no_grad():
             self.lstm_weights = [w.detach().to(lstm_dtype).contiguous()
@@ -58,6 +58,8 @@ class HeadInference:
                 self.evidence_bias = first.bias.detach().numpy().copy()
                 self.evidence_out = (last.weight[1] - last.weight[0]).detach().numpy().copy()
                 self.evidence_out_bias = float(last.bias[1] - last.bias[0])
+            if self.arch.uses_coherence:
+                self.coherence_layers = _relu_layers(head.coherence_element, head.coherence_fc)
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def project(self, features: np.ndarray) -> np.ndarray:
@@ -97,9 +99,11 @@ class HeadInference:
             return hidden[0, :count].float().numpy()
 
     def pair_doas(self, p: np.ndarray, agents: np.ndarray,
-                  evidence: np.ndarray | None = None) -> np.ndarray:
+                  evidence: np.ndarray | None = None,
+                  elements: np.ndarray | None = None) -> np.ndarray:
         """MS-DoAS of paired (P, H) projections, (P, hidden) agents and, for the evidence
-        contrast, their (P, T + 3) evidence (:func:`evidence_from_distances`)."""
+        contrasts, their (P, T + 3) evidence (:func:`evidence_from_distances`) and, for the
+        coherence one, their (P, T, 4) elements (:func:`coherence_from_squared`)."""
         if not self.interaction:
             return _logistic(p @ self.wp + agents @ self.wa + self.b_out)
         pair = np.concatenate([np.abs(p - agents), p * agents], axis=1)
@@ -116,15 +120,37 @@ class HeadInference:
             found += self.evidence_bias
             np.maximum(found, 0.0, out=found)
             logit += found @ self.evidence_out + self.evidence_out_bias
+        if self.arch.uses_coherence:
+            if elements is None:
+                raise ValueError("the coherence contrast needs each pair's coherence elements")
+            logit += self._coherence_logit(elements)
         return _logistic(logit)
 
+    def _coherence_logit(self, elements: np.ndarray) -> np.ndarray:
+        """Z1 - Z0 of the coherence branch: the element layers on every (pair, element),
+        mean and max over the elements, the layers after."""
+        (w1, b1), (w2, b2), (w3, b3), (w4, b4) = self.coherence_layers
+        each = np.maximum(np.maximum(elements @ w1 + b1, 0.0) @ w2 + b2, 0.0)
+        pooled = np.concatenate([each.mean(1), each.max(1)], axis=1)
+        return np.maximum(pooled @ w3 + b3, 0.0) @ (w4[:, 1] - w4[:, 0]) + (b4[1] - b4[0])
+
     def doas_matrix(self, p: np.ndarray, agents: np.ndarray,
-                    evidence: np.ndarray | None = None) -> np.ndarray:
+                    evidence: np.ndarray | None = None,
+                    elements: np.ndarray | None = None) -> np.ndarray:
         """(A, N) MS-DoAS of every agent against every projected detection (``evidence``:
-        (A, N, T + 3), for the evidence contrast)."""
+        (A, N, T + 3), for the evidence contrasts; ``elements``: (A, N, T, 4), coherence)."""
         rows, cols = np.divmod(np.arange(len(agents) * len(p)), len(p))
         flat = None if evidence is None else evidence.reshape(len(rows), -1)
-        return self.pair_doas(p[cols], agents[rows], flat).reshape(len(agents), len(p))
+        flat_elements = None if elements is None else elements.reshape(len(rows),
+                                                                        *elements.shape[2:])
+        return self.pair_doas(p[cols], agents[rows], flat, flat_elements).reshape(
+            len(agents), len(p))
+
+
+def _relu_layers(*stacks: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The (weight^T, bias) of every Linear in these Sequentials, as NumPy arrays."""
+    return [(layer.weight.detach().T.contiguous().numpy(), layer.bias.detach().numpy().copy())
+            for stack in stacks for layer in stack if isinstance(layer, torch.nn.Linear)]
 
 
 def _logistic(z: np.ndarray) -> np.ndarray:

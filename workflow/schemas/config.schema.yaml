@@ -208,16 +208,18 @@ properties:
     description: The MS-DoAS head (LSTM + contrast layer) and its training (Algorithm 1).
     type: object
     additionalProperties: false
-    required: [hidden, contrast, contrast_hidden, evidence_hidden, epochs, batch_size, lr, weight_decay]
+    required: [hidden, contrast, contrast_hidden, evidence_hidden, coherence_hidden, optimizer, epochs, batch_size, lr, weight_decay]
     properties: &head_properties
       hidden: {description: LSTM hidden size (the agent feature F(a))., type: integer, minimum: 1, maximum: 4096}
-      contrast: {description: "evidence (default: interaction plus the per-element single-shot distances), interaction (F(d) and F(a) only) or concat (the literal, separable layer).", enum: [evidence, interaction, concat]}
+      contrast: {description: "coherence (default: evidence plus a set branch over the history's elements, each with its distance to x0 and its agreement with the rest of the history), evidence (interaction plus the per-element single-shot distances), interaction (F(d) and F(a) only) or concat (the literal, separable layer).", enum: [coherence, evidence, interaction, concat]}
       contrast_hidden: {description: Hidden units of the interaction contrast layer., type: integer, minimum: 1, maximum: 4096}
       evidence_hidden: {description: Hidden units of the evidence layer (the evidence contrast and the distance-set baseline)., type: integer, minimum: 1, maximum: 4096}
+      coherence_hidden: {description: Hidden units of the coherence branch (per element and after pooling)., type: integer, minimum: 1, maximum: 4096}
+      optimizer: {description: "Algorithm 1's optimiser: adam (default) or adagrad (the paper's).", enum: [adam, adagrad]}
       epochs: {description: Training epochs; the best on VALi is kept., type: integer, minimum: 1, maximum: 1000}
       batch_size: {description: Tracklets per mini-batch., type: integer, minimum: 1, maximum: 65536}
-      lr: {description: Adagrad learning rate., type: number, exclusiveMinimum: 0, maximum: 10}
-      weight_decay: {description: L2 weight decay (paper 5e-4)., type: number, minimum: 0, maximum: 1}
+      lr: {description: Learning rate of the optimiser., type: number, exclusiveMinimum: 0, maximum: 10}
+      weight_decay: {description: L2 weight decay (paper 5e-4 with Adagrad)., type: number, minimum: 0, maximum: 1}
       bf16: {description: "bf16 autocast of the forward pass in training: auto (where the CPU has it natively), true, false; weights, optimiser and loss stay fp32.", enum: [auto, true, false]}
       per_set:
         description: "Settings of single heads that differ from the ones above, e.g. {TR3: {lr: 0.1}}; changing one reruns only that head, its evaluations, the tables (and tracking if it is tracker.head)."
