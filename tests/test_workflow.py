@@ -249,7 +249,11 @@ def test_nested_command_line_overrides_reach_the_jobs(tmp_path):
     assert '"iou_threshold": 0.6' in out.stdout and '"reid": false' in out.stdout
     quoted = snakemake(tmp_path, "-n", "-p", target, "--config",
                        'tracker={"variant_settings": {"msdoas": {"max_age": "12"}}}')
-    assert '"max_age": 12' in quoted.stdout and '"appearance_weight": 0.3' in quoted.stdout
+    # The variant's other values (config.yaml's) stay as they are.
+    weight = yaml.safe_load((PROJECT / "config.yaml").read_text())[
+        "tracker"]["variant_settings"]["msdoas"]["appearance_weight"]
+    assert '"max_age": 12' in quoted.stdout
+    assert f'"appearance_weight": {weight}' in quoted.stdout
 
 
 def test_paths_with_spaces_and_quotes_run(tmp_path, real_root):
