@@ -88,7 +88,7 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
   optimizer: adam        # adam, or adagrad (the paper's; lr 0.05, weight_decay 0.0005 there)
   epochs: 12             # the epoch with the best VALi accuracy is kept
   batch_size: 128
-  lr: 0.005
+  lr: 0.005              # of head.optimizer (Adagrad, the paper's: 0.05)
   weight_decay: 0        # L2 weight decay (the paper's 0.0005 costs Adam 0.2 points on VAL4)
   bf16: auto             # bf16 autocast in training: auto (where native), true, false
   per_set: {}            # overrides for single heads, e.g. {TR3: {lr: 0.1, epochs: 12}}
