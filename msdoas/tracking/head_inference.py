@@ -52,12 +52,8 @@ class HeadInference:
                 d = self.arch.feature_dim
                 self.wp, self.wa = w[:d].copy(), w[d:].copy()
                 self.b_out = float(head.fc.bias[1] - head.fc.bias[0])
-            if self.arch.uses_evidence:  # Z1 - Z0 of the evidence branch, added
-                first, last = head.evidence_fc[0], head.evidence_fc[2]
-                self.evidence_weight = first.weight.detach().T.contiguous().numpy()
-                self.evidence_bias = first.bias.detach().numpy().copy()
-                self.evidence_out = (last.weight[1] - last.weight[0]).detach().numpy().copy()
-                self.evidence_out_bias = float(last.bias[1] - last.bias[0])
+            if self.arch.uses_evidence:  # the evidence branch's layers, its logits added
+                self.evidence_layers = _relu_layers(head.evidence_fc)
             if self.arch.uses_coherence:
                 self.coherence_layers = _relu_layers(head.coherence_element, head.coherence_fc)
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
@@ -116,23 +112,12 @@ class HeadInference:
         if self.arch.uses_evidence:
             if evidence is None:
                 raise ValueError("the evidence contrast needs each pair's evidence")
-            found = evidence @ self.evidence_weight
-            found += self.evidence_bias
-            np.maximum(found, 0.0, out=found)
-            logit += found @ self.evidence_out + self.evidence_out_bias
+            logit += _logit_difference(self.evidence_layers, evidence)
         if self.arch.uses_coherence:
             if elements is None:
                 raise ValueError("the coherence contrast needs each pair's coherence elements")
-            logit += self._coherence_logit(elements)
+            logit += _coherence_logit(self.coherence_layers, elements)
         return _logistic(logit)
-
-    def _coherence_logit(self, elements: np.ndarray) -> np.ndarray:
-        """Z1 - Z0 of the coherence branch: the element layers on every (pair, element),
-        mean and max over the elements, the layers after."""
-        (w1, b1), (w2, b2), (w3, b3), (w4, b4) = self.coherence_layers
-        each = np.maximum(np.maximum(elements @ w1 + b1, 0.0) @ w2 + b2, 0.0)
-        pooled = np.concatenate([each.mean(1), each.max(1)], axis=1)
-        return np.maximum(pooled @ w3 + b3, 0.0) @ (w4[:, 1] - w4[:, 0]) + (b4[1] - b4[0])
 
     def doas_matrix(self, p: np.ndarray, agents: np.ndarray,
                     evidence: np.ndarray | None = None,
@@ -151,6 +136,25 @@ def _relu_layers(*stacks: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndar
     """The (weight^T, bias) of every Linear in these Sequentials, as NumPy arrays."""
     return [(layer.weight.detach().T.contiguous().numpy(), layer.bias.detach().numpy().copy())
             for stack in stacks for layer in stack if isinstance(layer, torch.nn.Linear)]
+
+
+def _logit_difference(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray
+                      ) -> np.ndarray:
+    """Z1 - Z0 of a ReLU MLP whose last layer gives the two logits."""
+    for weight, bias in layers[:-1]:
+        x = np.maximum(x @ weight + bias, 0.0)
+    weight, bias = layers[-1]
+    return x @ (weight[:, 1] - weight[:, 0]) + (bias[1] - bias[0])
+
+
+def _coherence_logit(layers: list[tuple[np.ndarray, np.ndarray]], elements: np.ndarray
+                     ) -> np.ndarray:
+    """Z1 - Z0 of the coherence branch: the two element layers on every (pair, element),
+    mean and max over the elements, then the layers after (``MSDoASHead.coherence_logits``)."""
+    each = elements
+    for weight, bias in layers[:2]:
+        each = np.maximum(each @ weight + bias, 0.0)
+    return _logit_difference(layers[2:], np.concatenate([each.mean(1), each.max(1)], axis=1))
 
 
 def _logistic(z: np.ndarray) -> np.ndarray:
