@@ -30,12 +30,17 @@ def single_shot_doas_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 1.0 - np.tanh(np.maximum(d, 0.0) / 2.0)
 
 
+def _tanh_distance(squared: np.ndarray) -> np.ndarray:
+    """1 - single-shot DoAS from squared distances (clipped at 0: a Gram's rounding), fp32."""
+    return np.tanh(np.maximum(squared, 0.0) / 2.0).astype(np.float32)
+
+
 def evidence_from_squared(squared: np.ndarray) -> np.ndarray:
     """(P, T) squared distances of a detection to a track's last T features, most recent
     first -> (P, T + 3) evidence, as
     :func:`msdoas.head.evidence` computes it in training (the MS-DoAS head's evidence
     contrast): 1 - single-shot DoAS, sorted, then x1..x3 in order."""
-    distance = np.tanh(np.maximum(squared, 0.0) / 2.0).astype(np.float32)
+    distance = _tanh_distance(squared)
     return np.concatenate([np.sort(distance, axis=1), distance[:, :ORDERED_EVIDENCE]], axis=1)
 
 
@@ -44,7 +49,7 @@ def history_coherence_from_squared(within: np.ndarray) -> np.ndarray:
     (A, T, 3): each element's mean and least tanh(d^2 / 2) to the other elements, and its
     recency i / T, as :func:`msdoas.head.history_coherence` computes them in training."""
     count, T = within.shape[:2]
-    distance = np.tanh(np.maximum(within, 0.0) / 2.0).astype(np.float32)
+    distance = _tanh_distance(within)
     others = ~np.eye(T, dtype=bool)
     mean = (distance * others).sum(-1) / (T - 1)
     least = np.where(others, distance, np.inf).min(-1)
@@ -56,5 +61,4 @@ def coherence_from_squared(squared: np.ndarray, coherence: np.ndarray) -> np.nda
     """(P, T) squared distances of each pair's detection to its track's last T features and
     the (P, T, 3) :func:`history_coherence_from_squared` of that track -> (P, T, 4), the
     coherence elements of :func:`msdoas.head.coherence_elements`."""
-    distance = np.tanh(np.maximum(squared, 0.0) / 2.0).astype(np.float32)
-    return np.concatenate([distance[..., None], coherence], -1)
+    return np.concatenate([_tanh_distance(squared)[..., None], coherence], -1)

@@ -29,9 +29,9 @@ hidden state is F(a). The contrast layers:
   tables, which a multi-shot head has to beat.
 
 Training follows Algorithm 1: cross-entropy, weight decay, mini-batches, with Adagrad as the
-paper or Adam (``head.optimizer``: within the 8 epochs Adagrad's shrinking steps leave the
-coherence branch short of where Adam takes it); the epoch with the best accuracy on the VAL
-set of the same formulation is kept.
+paper or Adam (``head.optimizer``: in the 12 epochs a head can afford here, Adagrad's
+shrinking steps leave the coherence branch short of where Adam takes it); the epoch with
+the best accuracy on the VAL set of the same formulation is kept.
 """
 
 from __future__ import annotations
@@ -80,6 +80,11 @@ class HeadArch:
     @property
     def uses_evidence(self) -> bool:
         return self.contrast in ("coherence", "evidence", "distances")
+
+    @property
+    def uses_interaction(self) -> bool:
+        """The interaction layer over (W F(d), F(a)): every LSTM head but the literal one."""
+        return self.contrast in ("coherence", "evidence", "interaction")
 
     @property
     def uses_coherence(self) -> bool:
@@ -174,7 +179,7 @@ class MSDoASHead(nn.Module):
         if arch.contrast not in CONTRASTS:
             raise ValueError(f"contrast must be one of {CONTRASTS}, not {arch.contrast!r}")
         self.arch = arch
-        if arch.contrast in ("interaction", "evidence", "coherence"):
+        if arch.uses_interaction:
             # One projection shared by the detection and the LSTM's inputs, so that F(d) and
             # F(a) are compared in one space.
             self.project = nn.Linear(arch.feature_dim, arch.hidden)

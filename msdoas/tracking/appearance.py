@@ -179,10 +179,13 @@ class MultiShot(MotionOnly):
         if not self.coherence:
             return evidence_from_squared(to_query), None
         # The history's own distances, only for the tracks with a pair to score (cheaper
-        # than keeping them up to date for every track on every hit).
-        tracks = np.arange(len(agent))[:, None]
-        ring, norms = raw[tracks, recent_first], memory.raw_norm[agent][tracks, recent_first]
-        within = norms[:, :, None] + norms[:, None] - 2 * np.matmul(ring, ring.transpose(0, 2, 1))
+        # than keeping them up to date for every track on every hit): one Gram of the ring
+        # in slot order, its T x T result (not the T x D ring) put most recent first.
+        norms = memory.raw_norm[agent]
+        gram = np.matmul(raw, raw.transpose(0, 2, 1))
+        slot_squared = norms[:, :, None] + norms[:, None] - 2 * gram
+        tracks = np.arange(len(agent))[:, None, None]
+        within = slot_squared[tracks, recent_first[:, :, None], recent_first[:, None]]
         coherence = history_coherence_from_squared(within)[pair_rows]
         return evidence_from_squared(to_query), coherence_from_squared(to_query, coherence)
 

@@ -27,10 +27,10 @@ class HeadInference:
     def __init__(self, head: MSDoASHead, bf16: bool = False) -> None:
         if not head.arch.uses_lstm:
             raise ValueError(f"a {head.arch.contrast!r} head has no LSTM: the tracker needs a "
-                             "multi-shot head (contrast coherence, evidence, interaction or concat)")
-        self.arch = head.arch
-        self.bf16 = bf16
-        self.interaction = head.arch.contrast in ("interaction", "evidence", "coherence")
+                             "multi-shot head (contrast coherence, evidence, interaction or "
+                             "concat)")
+        self.arch, self.bf16 = head.arch, bf16
+        self.interaction = head.arch.uses_interaction
         lstm_dtype = torch.bfloat16 if bf16 else torch.float32
         with torch.no_grad():
             self.lstm_weights = [w.detach().to(lstm_dtype).contiguous()
@@ -125,11 +125,9 @@ class HeadInference:
         """(A, N) MS-DoAS of every agent against every projected detection (``evidence``:
         (A, N, T + 3), for the evidence contrasts; ``elements``: (A, N, T, 4), coherence)."""
         rows, cols = np.divmod(np.arange(len(agents) * len(p)), len(p))
-        flat = None if evidence is None else evidence.reshape(len(rows), -1)
-        flat_elements = None if elements is None else elements.reshape(len(rows),
-                                                                        *elements.shape[2:])
-        return self.pair_doas(p[cols], agents[rows], flat, flat_elements).reshape(
-            len(agents), len(p))
+        flat = (None if x is None else x.reshape(len(rows), *x.shape[2:])
+                for x in (evidence, elements))
+        return self.pair_doas(p[cols], agents[rows], *flat).reshape(len(agents), len(p))
 
 
 def _relu_layers(*stacks: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
