@@ -91,12 +91,14 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
   lr: 0.005              # of head.optimizer (Adagrad, the paper's: 0.05)
   weight_decay: 0        # L2 weight decay (the paper's 0.0005 costs Adam 0.2 points on VAL4)
   bf16: auto             # bf16 autocast in training: auto (where native), true, false
+  seed: 0                # run of the heads: run s trains TRi from seed + i + 1000 s
+                         # (0: the default; seed_spread trains evaluation.spread_seeds)
   per_set: {}            # overrides for single heads, e.g. {TR3: {lr: 0.1, epochs: 12}}
 
 evaluation:
   ablation_train_set: TR5   # the literal concat head is trained on this set
   baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
-  spread_seeds: [1, 2, 3]   # head seeds of `snakemake --cores 2 seed_spread` (not part of all):
+  spread_seeds: [1, 2, 3]   # head.seed runs of `snakemake --cores 2 seed_spread` (not in all):
                             # TR4 and TR5 trained once per seed, mean +- sd on TS4 and TS5
 
 tracker:                 # online tracking-by-detection (results/tracking/<variant>/<SEQ>.txt)

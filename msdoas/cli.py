@@ -319,9 +319,10 @@ def _learning_commands() -> list[Command]:
         Command("train-head", "train one MS-DoAS head on a TR set", cmd_train_head, (
             _path("--train"), _path("--val"), _paths("--features"), _path("--out-model"),
             _path("--out-history"), SETTINGS, CONFIG, SEED, QUIET, THREADS)),
-        Command("evaluate", "ROC table of a head (or ssdoas) on a test set", cmd_evaluate, (
+        Command("evaluate", "ROC tables of a head (or ssdoas) on test sets", cmd_evaluate, (
             (("--model",), {"required": True, "help": "a head .pt file, or 'ssdoas'"}),
-            _path("--tracklets"), _paths("--features"), _path("--out"), THREADS)),
+            _paths("--tracklets", "test sets, each scored once"), _paths("--features"),
+            _paths("--out", "one ROC file per --tracklets set, in the same order"), THREADS)),
         Command("tables", "max F1 / accuracy tables from ROC files", cmd_tables, (
             _paths("--rocs", "results/roc/<MODEL>_<TS>.csv files"), _path("--out-dir"))),
         Command("seed-spread", "mean and sd of max accuracy over head seeds",

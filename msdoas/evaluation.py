@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from msdoas.errors import MsdoasError
 from msdoas.roc import best_of, roc_table
 
 log = logging.getLogger(__name__)
@@ -100,24 +101,38 @@ def _write_roc(scores: np.ndarray, labels: np.ndarray, out: Path, what: str) -> 
              table["auc"].iloc[0], f1, f1_th, accuracy, acc_th)
 
 
-def evaluate_head(head_path: Path, tracklets: Path, feature_paths: list[Path], out: Path
-                  ) -> None:
-    """Stage evaluate: the ROC table of one head on one test set (``results/roc/``)."""
+def _paired(tracklets: list[Path], outs: list[Path]) -> None:
+    if len(tracklets) != len(outs) or not tracklets:
+        raise MsdoasError(f"evaluate: give one --out per --tracklets set, in the same order "
+                          f"(got {len(tracklets)} sets and {len(outs)} outputs)")
+
+
+def evaluate_head(head_path: Path, tracklets: list[Path], feature_paths: list[Path],
+                  outs: list[Path]) -> None:
+    """Stage evaluate: the ROC table of one head on each test set, ``outs[k]`` for
+    ``tracklets[k]`` (``results/roc/``). One job per head: the features and the head are
+    loaded once for the five test sets, not once per cell."""
     from msdoas.features import load_tracklet_features
     from msdoas.head import load_head, score
-    bank, (data,) = load_tracklet_features([tracklets], feature_paths)
-    _write_roc(score(load_head(head_path), bank, data), data.label, out,
-               f"{head_path} on {tracklets}")
+    _paired(tracklets, outs)
+    bank, sets = load_tracklet_features(tracklets, feature_paths)
+    head = load_head(head_path)
+    for path, data, out in zip(tracklets, sets, outs):
+        _write_roc(score(head, bank, data), data.label, out, f"{head_path} on {path}")
 
 
-def evaluate_single_shot(tracklets: Path, feature_paths: list[Path], out: Path) -> None:
-    """Stage evaluate, baseline: the single-shot DoAS of x0 against the latest x1."""
+def evaluate_single_shot(tracklets: list[Path], feature_paths: list[Path], outs: list[Path]
+                         ) -> None:
+    """Stage evaluate, baseline: the single-shot DoAS of x0 against the latest x1 on each
+    test set (``outs[k]`` for ``tracklets[k]``)."""
     from msdoas.doas import single_shot_doas
     from msdoas.features import load_tracklet_features
-    bank, (data,) = load_tracklet_features([tracklets], feature_paths)
+    _paired(tracklets, outs)
+    bank, sets = load_tracklet_features(tracklets, feature_paths)
     x = bank.matrix.numpy()
-    _write_roc(single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]]), data.label, out,
-               f"{SINGLE_SHOT} on {tracklets}")
+    for path, data, out in zip(tracklets, sets, outs):
+        _write_roc(single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]]), data.label, out,
+                   f"{SINGLE_SHOT} on {path}")
 
 
 TABLES = (("f1", "Maximum F1 score [%] and its threshold (grid: the maximum over the "

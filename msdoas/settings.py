@@ -18,7 +18,8 @@ embed          width, fc, batch_norm, bf16, compile,         embedding.Inference
                inference_batch (also embed-detections)
 tracklets      the tracklets section                        tracklets.TrackletSettings
 train-head     the head keys with the set's per_set          head.HeadSettings
-               overrides
+               overrides but seed (the job's --seed is
+               :func:`head_seed`)
 track          the tracker's association keys (with the     tracking.TrackerSettings
                variant's variant_settings), the
                detector's score thresholds, memory = T
@@ -42,6 +43,7 @@ from msdoas.mot import split_detector
 EMBEDDING_INFERENCE_KEYS = ("compile", "inference_batch")
 EMBEDDING_ARCH_KEYS = ("width", "fc", "batch_norm")
 DEFAULT_DETECTOR = "default"  # the detector_scores entry of sequences without a suffix
+HEAD_SEED_STRIDE = 1000  # head run s trains TRi from seed + i + 1000 s (no two runs share one)
 
 
 def _preview(config: dict[str, Any]) -> int:
@@ -69,16 +71,31 @@ def _tracklets(config: dict[str, Any]) -> dict[str, Any]:
     return dict(config["tracklets"])
 
 
-def _train_head(config: dict[str, Any], train_set: str, contrast: str | None = None
-                ) -> dict[str, Any]:
-    """The shared ``head`` keys with ``per_set`` overrides of ``train_set`` (TR1..TR5), so
-    a change to one head's overrides reruns only that head; ``contrast``: the literal
-    ``concat`` head of the ablation."""
+def _head_section(config: dict[str, Any], train_set: str) -> dict[str, Any]:
+    """The shared ``head`` keys with the ``per_set`` overrides of ``train_set``."""
     section = {k: v for k, v in config["head"].items() if k != "per_set"}
     section.update(config["head"].get("per_set", {}).get(train_set, {}))
+    return section
+
+
+def _train_head(config: dict[str, Any], train_set: str, contrast: str | None = None
+                ) -> dict[str, Any]:
+    """The head settings of ``train_set`` (TR1..TR5) with its ``per_set`` overrides, so
+    a change to one head's overrides reruns only that head; ``contrast``: the literal
+    ``concat`` head of the ablation. The seed is not a setting: it is the job's --seed."""
+    section = {k: v for k, v in _head_section(config, train_set).items() if k != "seed"}
     if contrast is not None:
         section["contrast"] = contrast
     return section
+
+
+def head_seed(config: dict[str, Any], train_set: str, run: int | None = None) -> int:
+    """The training seed of the head on ``train_set``: ``seed + i`` for TRi in run 0 (the
+    default ``head.seed``), plus ``HEAD_SEED_STRIDE`` per run; ``run`` defaults to the set's
+    ``head.seed`` (the seed_spread target passes each of ``evaluation.spread_seeds``)."""
+    if run is None:
+        run = _head_section(config, train_set).get("seed", 0)
+    return config["seed"] + int(train_set.removeprefix("TR")) + HEAD_SEED_STRIDE * int(run)
 
 
 def score_thresholds(config: dict[str, Any], detector: str | None) -> dict[str, float]:

@@ -80,30 +80,46 @@ def test_write_tables_gives_the_best_f1_and_accuracy_of_each_model_and_test_set(
 
 
 def test_evaluate_single_shot_and_a_head_write_their_roc_files(tmp_path):
+    """One job per model scores every test set it is given, each to its own ROC file,
+    exactly as one set at a time would."""
     import torch
 
     from msdoas.doas import single_shot_doas
     from msdoas.features import load_tracklet_features
     from msdoas.head import HeadArch, MSDoASHead, save_head, score
     from test_features import write_feature_world
-    feature_paths, sets = write_feature_world(tmp_path, ("TS4",))
-    bank, (data,) = load_tracklet_features([sets["TS4"]], feature_paths)
-    out = tmp_path / "roc" / f"{SINGLE_SHOT}_TS4.csv"
-    evaluation.evaluate_single_shot(sets["TS4"], feature_paths, out)
-    x = bank.matrix.numpy()
-    want = roc_table(single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]]), data.label)
-    pd.testing.assert_frame_equal(pd.read_csv(out), want, check_dtype=False)
-    # Prototypes plus small noise: well above chance, not perfect (in formulation IV the
-    # latest observation x1 may be an intruder).
-    assert 0.6 < want["auc"].iloc[0] < 1.0
+    names = ("TS1", "TS4")
+    feature_paths, sets = write_feature_world(tmp_path, names)
+    tracklets = [sets[n] for n in names]
+    outs = [tmp_path / "roc" / f"{SINGLE_SHOT}_{n}.csv" for n in names]
+    evaluation.evaluate_single_shot(tracklets, feature_paths, outs)
+    for name, out in zip(names, outs):
+        bank, (data,) = load_tracklet_features([sets[name]], feature_paths)
+        x = bank.matrix.numpy()
+        want = roc_table(single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]]), data.label)
+        pd.testing.assert_frame_equal(pd.read_csv(out), want, check_dtype=False)
+        # Prototypes plus small noise: well above chance, not perfect (in formulation IV
+        # the latest observation x1 may be an intruder).
+        assert 0.6 < want["auc"].iloc[0] <= 1.0
+    assert not pd.read_csv(outs[0]).equals(pd.read_csv(outs[1]))  # each set its own file
     torch.manual_seed(0)
     head = MSDoASHead(HeadArch(feature_dim=1000, hidden=8, contrast_hidden=4)).eval()
     save_head(tmp_path / "TR1.pt", head)
-    out = tmp_path / "roc" / "TR1_TS4.csv"
-    evaluation.evaluate_head(tmp_path / "TR1.pt", sets["TS4"], feature_paths, out)
-    want = roc_table(score(head, bank, data), data.label)
-    pd.testing.assert_frame_equal(pd.read_csv(out), want, check_dtype=False,
-                                  check_exact=False, rtol=1e-5)
+    outs = [tmp_path / "roc" / f"TR1_{n}.csv" for n in names]
+    evaluation.evaluate_head(tmp_path / "TR1.pt", tracklets[::-1], feature_paths, outs[::-1])
+    for name, out in zip(names, outs):
+        bank, (data,) = load_tracklet_features([sets[name]], feature_paths)
+        want = roc_table(score(head, bank, data), data.label)
+        pd.testing.assert_frame_equal(pd.read_csv(out), want, check_dtype=False,
+                                      check_exact=False, rtol=1e-5)
+
+
+def test_evaluate_needs_one_output_per_test_set(tmp_path):
+    from msdoas.errors import MsdoasError
+    with pytest.raises(MsdoasError, match="one --out per --tracklets set"):
+        evaluation.evaluate_single_shot([tmp_path / "TS1.parquet", tmp_path / "TS2.parquet"],
+                                        [], [tmp_path / "ssdoas_TS1.csv"])
+    assert not list(tmp_path.iterdir())
 
 
 def test_seed_spread_gives_mean_and_sd_over_seeds(tmp_path):

@@ -15,7 +15,7 @@ from msdoas.crops import CropSettings
 from msdoas.embedding import InferenceSettings, TrainSettings
 from msdoas.errors import ConfigError
 from msdoas.head import HeadSettings
-from msdoas.settings import STAGES, settings_json, stage_settings
+from msdoas.settings import HEAD_SEED_STRIDE, STAGES, head_seed, settings_json, stage_settings
 from msdoas.splits import SplitSettings
 from msdoas.tracking import VARIANTS
 from msdoas.tracking.tracker import TrackerSettings
@@ -145,6 +145,28 @@ def test_a_per_set_override_changes_only_that_sets_head(config):
         else:
             assert after == settings
     assert "per_set" not in base["TR1"]
+
+
+def test_head_seeds_are_runs_of_the_one_seed(config):
+    """Run 0 (the default head.seed) trains TRi from seed + i; every run and set has its own
+    seed; the seed reaches the job as --seed, not as a setting, so it reruns no stage but
+    the heads."""
+    sets = ("TR1", "TR2", "TR3", "TR4", "TR5")
+    assert config["head"]["seed"] == 0
+    assert [head_seed(config, s) for s in sets] == [config["seed"] + i for i in range(1, 6)]
+    runs = {(s, r): head_seed(config, s, run=r) for s in sets for r in range(4)}
+    assert len(set(runs.values())) == len(runs)
+    assert runs["TR4", 2] == config["seed"] + 4 + 2 * HEAD_SEED_STRIDE
+    edited = copy.deepcopy(config)
+    edited["head"]["seed"] = 2
+    edited["head"]["per_set"] = {"TR3": {"seed": 5}}
+    assert head_seed(edited, "TR4") == runs["TR4", 2]
+    assert head_seed(edited, "TR3") == config["seed"] + 3 + 5 * HEAD_SEED_STRIDE
+    assert head_seed(edited, "TR4", run=1) == runs["TR4", 1]  # the spread names its run
+    for s in sets:
+        assert "seed" not in stage_settings(edited, "train-head", train_set=s)
+        assert (stage_settings(edited, "train-head", train_set=s)
+                == stage_settings(config, "train-head", train_set=s))
 
 
 def test_the_literal_head_gets_the_concat_contrast(config):

@@ -33,7 +33,7 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
     assert counts == {"synth_sequence": 14, "preview": 2, "crops": 14, "identity_split": 1,
                       "train_embedding": 1, "embed_features": 14, "tracklets": 15,
                       "tracklet_summary": 1, "train_head": 5, "train_reference_head": 2,
-                      "evaluate_head": 35, "evaluate_single_shot": 5, "tables": 1,
+                      "evaluate_head": 7, "evaluate_single_shot": 1, "tables": 1,
                       "roc_figures": 1, "embed_detections": 7, "track": 63, "mot_metrics": 3,
                       "mot_comparison": 1, "trackeval_export": 1,
                       "tracking_overlay": 1, "benchmark_table": 1,
@@ -49,12 +49,14 @@ def test_tune_tracks_only_the_validation_sequences(tmp_path):
 
 
 def test_one_roc_target_builds_only_its_chain(tmp_path):
+    """TR4's head and its evaluation job, which scores the five test sets at once."""
     out = snakemake(tmp_path, "-n", "results/roc/TR4_TS5.csv")
     assert job_counts(out.stdout) == {"synth_sequence": 14, "crops": 14, "identity_split": 1,
                                       "train_embedding": 1, "embed_features": 14,
-                                      "tracklets": 3, "train_head": 1, "evaluate_head": 1}
+                                      "tracklets": 7, "train_head": 1, "evaluate_head": 1}
     assert "results/tracklets/TR4.parquet" in out.stdout
     assert "results/tracklets/TS5.parquet" in out.stdout
+    assert "results/roc/TR4_TS1.csv" in out.stdout
     assert "results/tracklets/TR3.parquet" not in out.stdout
 
 
@@ -117,12 +119,12 @@ def test_small_run_then_incremental_rebuilds(small_run):
 
     tracking = {"mot_comparison": 1, "trackeval_export": 1, "tracking_overlay": 1,
                 "benchmark_table": 1, "all": 1}
-    heads = {"train_head": 5, "train_reference_head": 2, "evaluate_head": 35, "tables": 1,
+    heads = {"train_head": 5, "train_reference_head": 2, "evaluate_head": 7, "tables": 1,
              "roc_figures": 1}
     tracklets = {"tracklets": 15, "tracklet_summary": 1}
     # Crops feed everything learnt, and the appearance trackers, not the motion tracker.
     from_crops = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
-                  **tracklets, **heads, "evaluate_single_shot": 5, "embed_detections": 1,
+                  **tracklets, **heads, "evaluate_single_shot": 1, "embed_detections": 1,
                   "track": 6, "mot_metrics": 2, **tracking}
     assert dry_run_with("preview", "frames", 3) == {"preview": 1, "benchmark_table": 1,
                                                     "all": 1}
@@ -131,7 +133,7 @@ def test_small_run_then_incremental_rebuilds(small_run):
     assert dry_run_with("crops", "min_visibility", 0.5) == from_crops
     # A new embedding reruns features, heads, evaluations and the appearance trackers, but
     # not the tracklet sets (they index crops) nor the motion-only tracker.
-    from_embedding = {"embed_features": 3, **heads, "evaluate_single_shot": 5,
+    from_embedding = {"embed_features": 3, **heads, "evaluate_single_shot": 1,
                       "embed_detections": 1, "track": 6, "mot_metrics": 2, **tracking}
     assert dry_run_with("embedding", "epochs", 2) == {"train_embedding": 1, **from_embedding}
     # An inference-only setting rebuilds the crop and detection features (and what learns
@@ -140,18 +142,20 @@ def test_small_run_then_incremental_rebuilds(small_run):
     assert dry_run_with("embedding", "compile", "auto") == from_embedding
     from_heads = {**heads, "track": 3, "mot_metrics": 1, **tracking}
     assert dry_run_with("tracklets", "N", 2) == {**tracklets, **from_heads,
-                                                 "evaluate_single_shot": 5}
+                                                 "evaluate_single_shot": 1}
     assert dry_run_with("head", "epochs", 2) == from_heads
-    # One head's own setting reruns that head, its five evaluations and the tables; the
+    # Another run of the heads (head.seed) retrains every head, the reference ones too.
+    assert dry_run_with("head", "seed", 1) == from_heads
+    # One head's own setting reruns that head, its evaluation job and the tables; the
     # tracker's head (TR5) also reruns the msdoas tracker.
     after_tables = {"tables": 1, "roc_figures": 1, "benchmark_table": 1, "all": 1}
-    one_head = {"train_head": 1, "evaluate_head": 5, **after_tables}
+    one_head = {"train_head": 1, "evaluate_head": 1, **after_tables}
     assert dry_run_with("head", "per_set", {"TR3": {"lr": 0.1}}) == one_head
     # TR4's own settings also rerun the distance-set baseline, which trains on TR4.
     assert dry_run_with("head", "per_set", {"TR4": {"lr": 0.1}}) == {
-        **one_head, "train_reference_head": 1, "evaluate_head": 10}
+        **one_head, "train_reference_head": 1, "evaluate_head": 2}
     assert dry_run_with("head", "per_set", {"TR5": {"epochs": 2}}) == {
-        **one_head, "train_reference_head": 1, "evaluate_head": 10, "track": 3,
+        **one_head, "train_reference_head": 1, "evaluate_head": 2, "track": 3,
         "mot_metrics": 1, **tracking}
     # A tracker setting reruns only tracking and its metrics; a variant's own setting
     # only that variant's track jobs.
@@ -203,7 +207,7 @@ def test_small_run_then_incremental_rebuilds(small_run):
     # tracklets.py: the sets, the heads that learn from them and their evaluations; the
     # trackers only through the retrained head.
     assert dry_run_with_edited("tracklets", "\nEDITED = True\n") == {
-        **tracklets, **from_heads, "evaluate_single_shot": 5}
+        **tracklets, **from_heads, "evaluate_single_shot": 1}
     summary = pd.read_csv(tmp_path / "results" / "tracklets" / "summary.csv")
     assert summary["set"].tolist() == [f"{k}{i}" for k in ("TR", "VAL", "TS")
                                        for i in range(1, 6)]

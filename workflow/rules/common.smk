@@ -1,7 +1,7 @@
 # Shared lookups for the rules: the dataset's sequences, decided from the config alone.
 from msdoas import pipeline
 from msdoas.provenance import code_version
-from msdoas.settings import settings_json
+from msdoas.settings import head_seed, settings_json
 
 SEQUENCES = pipeline.sequences(config)
 UNIQUE_SEQUENCES = pipeline.unique_sequences(config)

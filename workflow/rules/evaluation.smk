@@ -12,52 +12,57 @@ ROC_FIGURES = expand("results/figures/roc_TR{i}.png", i=range(1, 6)) + expand(
 
 
 wildcard_constraints:
-    j=r"[1-5]",
     head=r"((concat|distances)-)?TR[1-5]",
 
 
+TEST_SETS = expand("results/tracklets/TS{j}.parquet", j=range(1, 6))
+
+
 rule evaluate_head:
+    """One head on the five test sets: one job loads the features and the head once."""
     input:
         model="results/heads/{head}.pt",
-        tracklets="results/tracklets/TS{j}.parquet",
+        tracklets=TEST_SETS,
         features=FEATURES,
     output:
-        "results/roc/{head}_TS{j}.csv",
+        expand("results/roc/{{head}}_TS{j}.csv", j=range(1, 6)),
     params:
         code=code_version("evaluate"),
     threads: 1
     resources:
-        mem_mb=2000,
+        mem_mb=2500,
         runtime=30,
     benchmark:
-        "results/benchmarks/evaluate_head/{head}_TS{j}.tsv"
+        "results/benchmarks/evaluate_head/{head}.tsv"
     log:
-        "results/logs/roc/{head}_TS{j}.log",
+        "results/logs/roc/{head}.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model {input.model:q} --tracklets {input.tracklets:q}"
-        " --features {input.features:q} --out {output:q} 2> {log:q}"
+        "python -m msdoas evaluate --threads {threads} --model {input.model:q}"
+        " --tracklets {input.tracklets:q} --features {input.features:q} --out {output:q}"
+        " 2> {log:q}"
 
 
 rule evaluate_single_shot:
     """The single-shot DoAS of x0 against the most recent observation x1 (paper Sec. 6.2)."""
     input:
-        tracklets="results/tracklets/TS{j}.parquet",
+        tracklets=TEST_SETS,
         features=FEATURES,
     output:
-        "results/roc/ssdoas_TS{j}.csv",
+        expand("results/roc/ssdoas_TS{j}.csv", j=range(1, 6)),
     params:
         code=code_version("evaluate"),
     threads: 1
     resources:
-        mem_mb=2000,
+        mem_mb=2500,
         runtime=30,
     benchmark:
-        "results/benchmarks/evaluate_single_shot/ssdoas_TS{j}.tsv"
+        "results/benchmarks/evaluate_single_shot/ssdoas.tsv"
     log:
-        "results/logs/roc/ssdoas_TS{j}.log",
+        "results/logs/roc/ssdoas.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model ssdoas --tracklets {input.tracklets:q}"
-        " --features {input.features:q} --out {output:q} 2> {log:q}"
+        "python -m msdoas evaluate --threads {threads} --model ssdoas"
+        " --tracklets {input.tracklets:q} --features {input.features:q} --out {output:q}"
+        " 2> {log:q}"
 
 
 rule tables:

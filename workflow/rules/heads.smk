@@ -22,7 +22,7 @@ rule train_head:
     params:
         code=code_version("train-head"),
         settings=lambda w: settings_json(config, "train-head", train_set=f"TR{w.i}"),
-        seed=lambda w: config["seed"] + int(w.i),
+        seed=lambda w: head_seed(config, f"TR{w.i}"),
     threads: 1
     resources:
         mem_mb=3000,
@@ -53,7 +53,7 @@ rule train_reference_head:
         code=code_version("train-head"),
         settings=lambda w: settings_json(config, "train-head", train_set=f"TR{w.i}",
                                          contrast=w.reference),
-        seed=lambda w: config["seed"] + int(w.i),
+        seed=lambda w: head_seed(config, f"TR{w.i}"),
     threads: 1
     resources:
         mem_mb=3000,
@@ -70,14 +70,15 @@ rule train_reference_head:
 
 
 # The seed spread (not part of all): `snakemake --cores 2 seed_spread` trains TR4 and TR5
-# once per evaluation.spread_seeds and scores each on TS4 and TS5.
+# once per evaluation.spread_seeds, each a head.seed run, and scores each on TS4 and TS5.
 SPREAD_SEEDS = config["evaluation"]["spread_seeds"]
+SPREAD_TEST_SETS = (4, 5)
 SPREAD_ROCS = expand("results/seeds/roc/TR{i}-seed{s}_TS{j}.csv", i=(4, 5), s=SPREAD_SEEDS,
-                     j=(4, 5))
+                     j=SPREAD_TEST_SETS)
 
 
 rule train_head_seed:
-    """One head trained with one of the spread seeds (the seed is its only difference)."""
+    """One head trained as head.seed run {s} (the seed is its only difference)."""
     input:
         train="results/tracklets/TR{i}.parquet",
         val="results/tracklets/VAL{i}.parquet",
@@ -90,7 +91,7 @@ rule train_head_seed:
     params:
         code=code_version("train-head"),
         settings=lambda w: settings_json(config, "train-head", train_set=f"TR{w.i}"),
-        seed=lambda w: 1000 * int(w.s) + int(w.i),
+        seed=lambda w: head_seed(config, f"TR{w.i}", run=int(w.s)),
     threads: 1
     resources:
         mem_mb=3000,
@@ -106,27 +107,29 @@ rule train_head_seed:
 
 
 rule evaluate_head_seed:
+    """One spread head on TS4 and TS5 (one job: the features are loaded once)."""
     input:
         model="results/seeds/TR{i}-seed{s}.pt",
-        tracklets="results/tracklets/TS{j}.parquet",
+        tracklets=expand("results/tracklets/TS{j}.parquet", j=SPREAD_TEST_SETS),
         features=FEATURES,
     output:
-        "results/seeds/roc/TR{i}-seed{s}_TS{j}.csv",
+        expand("results/seeds/roc/TR{{i}}-seed{{s}}_TS{j}.csv", j=SPREAD_TEST_SETS),
     wildcard_constraints:
         s=r"\d+",
     params:
         code=code_version("evaluate"),
     threads: 1
     resources:
-        mem_mb=2000,
+        mem_mb=2500,
         runtime=30,
     benchmark:
-        "results/benchmarks/evaluate_head_seed/TR{i}-seed{s}_TS{j}.tsv"
+        "results/benchmarks/evaluate_head_seed/TR{i}-seed{s}.tsv"
     log:
-        "results/logs/seeds/roc_TR{i}-seed{s}_TS{j}.log",
+        "results/logs/seeds/roc_TR{i}-seed{s}.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model {input.model:q} --tracklets {input.tracklets:q}"
-        " --features {input.features:q} --out {output:q} 2> {log:q}"
+        "python -m msdoas evaluate --threads {threads} --model {input.model:q}"
+        " --tracklets {input.tracklets:q} --features {input.features:q} --out {output:q}"
+        " 2> {log:q}"
 
 
 rule seed_spread:

@@ -208,7 +208,7 @@ properties:
     description: The MS-DoAS head (LSTM + contrast layer) and its training (Algorithm 1).
     type: object
     additionalProperties: false
-    required: [hidden, contrast, contrast_hidden, evidence_hidden, coherence_hidden, optimizer, epochs, batch_size, lr, weight_decay]
+    required: [hidden, contrast, contrast_hidden, evidence_hidden, coherence_hidden, optimizer, epochs, batch_size, lr, weight_decay, seed]
     properties: &head_properties
       hidden: {description: LSTM hidden size (the agent feature F(a))., type: integer, minimum: 1, maximum: 4096}
       contrast: {description: "coherence (default: evidence plus a set branch over the history's elements, each with its distance to x0 and its agreement with the rest of the history), evidence (interaction plus the per-element single-shot distances), interaction (F(d) and F(a) only) or concat (the literal, separable layer).", enum: [coherence, evidence, interaction, concat]}
@@ -221,6 +221,7 @@ properties:
       lr: {description: Learning rate of the optimiser., type: number, exclusiveMinimum: 0, maximum: 10}
       weight_decay: {description: L2 weight decay (paper 5e-4 with Adagrad)., type: number, minimum: 0, maximum: 1}
       bf16: {description: "bf16 autocast of the forward pass in training: auto (where the CPU has it natively), true, false; weights, optimiser and loss stay fp32.", enum: [auto, true, false]}
+      seed: {description: "Which training run of the heads: run s trains head TRi from seed + i + 1000 s, so 0 (the default) is seed + i; seed_spread trains TR4 and TR5 as the runs evaluation.spread_seeds. Changing it retrains the heads and what reads them, nothing upstream.", type: integer, minimum: 0, maximum: 1000000}
       per_set:
         description: "Settings of single heads that differ from the ones above, e.g. {TR3: {lr: 0.1}}; changing one reruns only that head, its evaluations, the tables (and tracking if it is tracker.head)."
         type: object
@@ -239,7 +240,7 @@ properties:
       ablation_train_set: {description: Training set of the literal concat head., enum: [TR1, TR2, TR3, TR4, TR5]}
       baseline_train_set: {description: "Training set of the distance-set baseline (an MLP on the sorted single-shot distances of x0 to x1..xT, no LSTM).", enum: [TR1, TR2, TR3, TR4, TR5]}
       spread_seeds:
-        description: "Head seeds of the seed_spread target (not part of all): TR4 and TR5 are trained once per seed, and their max accuracy on TS4 and TS5 is given as mean and sd."
+        description: "head.seed runs of the seed_spread target (not part of all): TR4 and TR5 are trained once per run, and their max accuracy on TS4 and TS5 is given as mean and sd."
         type: array
         minItems: 2
         uniqueItems: true
