@@ -243,15 +243,17 @@ def test_normalise_is_the_documented_map_and_leaves_its_input_alone():
     torch.testing.assert_close(floats, kept)  # in place only on its own new tensor
 
 
-@pytest.mark.parametrize("preset, expected", [(None, "1"), ("0", "0")])
-def test_importing_msdoas_turns_on_huge_page_tensors_unless_set(preset, expected):
+@pytest.mark.parametrize("preset, expected", [(None, "unset"), ("1", "1"), ("0", "0")])
+def test_importing_msdoas_leaves_huge_page_tensors_to_the_user(preset, expected):
+    """Huge-page tensors slow the pipeline's short jobs (bench/hugepages.py): importing
+    msdoas neither turns them on nor overrides the user's choice."""
     import os
     import subprocess
     import sys
     env = {k: v for k, v in os.environ.items() if k != "THP_MEM_ALLOC_ENABLE"}
     if preset is not None:
         env["THP_MEM_ALLOC_ENABLE"] = preset
-    out = subprocess.run([sys.executable, "-c", "import os, msdoas; "
-                          "print(os.environ['THP_MEM_ALLOC_ENABLE'])"],
+    out = subprocess.run([sys.executable, "-c", "import os, msdoas, msdoas.embedding; "
+                          "print(os.environ.get('THP_MEM_ALLOC_ENABLE', 'unset'))"],
                          env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == expected
