@@ -94,12 +94,13 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
   seed: 0                # run of the heads: run s trains TRi from seed + i + 1000 s
                          # (0: the default; seed_spread trains evaluation.spread_seeds)
   per_set: {}            # overrides for single heads, e.g. {TR3: {lr: 0.1, epochs: 12}}
+                         # (a seed there makes another run of that head alone)
 
 evaluation:
   ablation_train_set: TR5   # the literal concat head is trained on this set
   baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
   spread_seeds: [1, 2, 3]   # head.seed runs of `snakemake --cores 2 seed_spread` (not in all):
-                            # TR4 and TR5 trained once per seed, mean +- sd on TS4 and TS5
+                            # TR4 and TR5 trained once per run, mean +- sd on TS4 and TS5
 
 tracker:                 # online tracking-by-detection (results/tracking/<variant>/<SEQ>.txt)
   head: TR5              # the MS-DoAS head the msdoas variant uses

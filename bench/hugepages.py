@@ -13,9 +13,10 @@ huge pages win). Not a test: it asserts nothing.
 
 Workloads: ``embed``, the default embedding net's eager bf16 forward over 1,536 crops in
 the config's inference batches (an embed job); ``score``, the default head scoring two
-10,000-tracklet sets on a 28,000-feature bank (an evaluate job); ``bank``, a 30,000 x 1,000 feature bank
-built and gathered in 128-tracklet batches of 16 features through a 1000 -> 128
-projection (a head job's loading and batches); ``fresh``, 2 GiB of new tensors written once.
+10,000-tracklet sets on a 28,000-feature bank (an evaluate job); ``bank``, a 30,000 x
+1,000 feature bank built and gathered in 128-tracklet batches of 16 features through a
+1000 -> 128 projection (a head job's loading and batches); ``fresh``, 2 GiB of new tensors
+written once.
 """
 
 from __future__ import annotations
@@ -91,11 +92,13 @@ def worker(name: str) -> None:
     import torch
     if torch_threads:
         torch.set_num_threads(int(torch_threads))
+    before = resource.getrusage(resource.RUSAGE_SELF)  # not the start-up and the imports
     start = time.perf_counter()
     {"embed": embed, "score": score, "bank": bank, "fresh": fresh}[name]()
     wall = time.perf_counter() - start
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    print(json.dumps({"wall": wall, "user": usage.ru_utime, "sys": usage.ru_stime}))
+    print(json.dumps({"wall": wall, "user": usage.ru_utime - before.ru_utime,
+                      "sys": usage.ru_stime - before.ru_stime}))
 
 
 def run_once(name: str, huge: bool) -> dict[str, float]:

@@ -113,9 +113,12 @@ def cmd_tracklet_summary(args: argparse.Namespace) -> None:
 
 def cmd_train_head(args: argparse.Namespace) -> None:
     from msdoas.head import HeadSettings, fit_head
-    settings = _settings(args, HeadSettings, train_set=Path(args.train).stem)
+    from msdoas.settings import head_seed
+    train_set = Path(args.train).stem
+    settings = _settings(args, HeadSettings, train_set=train_set)
+    seed = args.seed if args.seed is not None else head_seed(_config(args), train_set)
     fit_head(args.train, args.val, args.features, args.out_model, args.out_history, settings,
-             args.seed, _progress(args))
+             seed, _progress(args))
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
@@ -244,6 +247,8 @@ SETTINGS = (("--settings",), {"default": None, "help": "the stage's settings as 
 CONFIG = (("--config",), {"type": Path, "default": None,
                           "help": "config file (default: the project's config.yaml)"})
 SEED = (("--seed",), {"type": int, "default": 0})
+HEAD_SEED = (("--seed",), {"type": int, "default": None,
+                          "help": "default: the config's head seed of the TR set (head.seed)"})
 DEVICE = (("--device",), {"default": "auto", "help": "auto, cpu or cuda"})
 QUIET = (("--quiet",), {"action": "store_true", "help": "no progress bar"})
 THREADS = (("--threads",), {"type": int, "default": None,
@@ -318,7 +323,7 @@ def _learning_commands() -> list[Command]:
                 cmd_tracklet_summary, (_paths("--sets"), _path("--out"), SETTINGS, CONFIG)),
         Command("train-head", "train one MS-DoAS head on a TR set", cmd_train_head, (
             _path("--train"), _path("--val"), _paths("--features"), _path("--out-model"),
-            _path("--out-history"), SETTINGS, CONFIG, SEED, QUIET, THREADS)),
+            _path("--out-history"), SETTINGS, CONFIG, HEAD_SEED, QUIET, THREADS)),
         Command("evaluate", "ROC tables of a head (or ssdoas) on test sets", cmd_evaluate, (
             (("--model",), {"required": True, "help": "a head .pt file, or 'ssdoas'"}),
             _paths("--tracklets", "test sets, each scored once"), _paths("--features"),

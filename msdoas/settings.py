@@ -94,7 +94,7 @@ def head_seed(config: dict[str, Any], train_set: str, run: int | None = None) ->
     default ``head.seed``), plus ``HEAD_SEED_STRIDE`` per run; ``run`` defaults to the set's
     ``head.seed`` (the seed_spread target passes each of ``evaluation.spread_seeds``)."""
     if run is None:
-        run = _head_section(config, train_set).get("seed", 0)
+        run = _head_section(config, train_set)["seed"]
     return config["seed"] + int(train_set.removeprefix("TR")) + HEAD_SEED_STRIDE * int(run)
 
 

@@ -155,3 +155,27 @@ def test_settings_that_are_not_json_fail_plainly(sequence_dir, tmp_path):
                 str(tmp_path / "c.parquet"), "--settings", "{classes: [1]}")
     assert done.returncode == 2 and "--settings is not valid JSON" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("given, run, expected_offset", [(None, 0, 0), (None, 2, 2000),
+                                                         ("5", 2, None)])
+def test_train_head_by_hand_takes_the_configs_head_seed(monkeypatch, tmp_path, given, run,
+                                                        expected_offset):
+    """Without --seed, a head trained by hand gets the seed its rule would pass
+    (head_seed: seed + i + 1000 * head.seed); --seed, where given, wins."""
+    import yaml
+
+    import msdoas.head
+    from msdoas.cli import main
+    config = load_config()
+    config["head"]["seed"] = run
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(config))
+    seen = {}
+    monkeypatch.setattr(msdoas.head, "fit_head", lambda *a: seen.setdefault("seed", a[6]))
+    args = ["train-head", "--train", str(tmp_path / "TR4.parquet"), "--val", "VAL4.parquet",
+            "--features", "f.parquet", "--out-model", "m.pt", "--out-history", "h.csv",
+            "--config", str(path)]
+    assert main(args + (["--seed", given] if given else [])) == 0
+    want = int(given) if given else config["seed"] + 4 + expected_offset
+    assert seen["seed"] == want

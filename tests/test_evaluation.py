@@ -98,9 +98,11 @@ def test_evaluate_single_shot_and_a_head_write_their_roc_files(tmp_path):
         x = bank.matrix.numpy()
         want = roc_table(single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]]), data.label)
         pd.testing.assert_frame_equal(pd.read_csv(out), want, check_dtype=False)
-        # Prototypes plus small noise: well above chance, not perfect (in formulation IV
-        # the latest observation x1 may be an intruder).
+        # Prototypes plus small noise: well above chance; in formulation IV not perfect (the
+        # latest observation x1 may be an intruder).
         assert 0.6 < want["auc"].iloc[0] <= 1.0
+        if name == "TS4":
+            assert want["auc"].iloc[0] < 1.0
     assert not pd.read_csv(outs[0]).equals(pd.read_csv(outs[1]))  # each set its own file
     torch.manual_seed(0)
     head = MSDoASHead(HeadArch(feature_dim=1000, hidden=8, contrast_hidden=4)).eval()

@@ -60,6 +60,22 @@ def test_one_roc_target_builds_only_its_chain(tmp_path):
     assert "results/tracklets/TR3.parquet" not in out.stdout
 
 
+def test_the_seed_spread_trains_each_run_and_scores_it_in_one_job(tmp_path):
+    """seed_spread: TR4 and TR5 once per run of evaluation.spread_seeds, each from
+    seed + i + 1000 s (head_seed), each scored on TS4 and TS5 by one job."""
+    from msdoas.config import load_config
+    from msdoas.settings import head_seed
+    out = snakemake(tmp_path, "-n", "-p", "seed_spread")
+    config = load_config()
+    runs = config["evaluation"]["spread_seeds"]
+    counts = job_counts(out.stdout)
+    assert counts["train_head_seed"] == counts["evaluate_head_seed"] == 2 * len(runs)
+    assert counts["seed_spread"] == 1 and "train_head" not in counts
+    seeds = sorted(int(m) for m in re.findall(r"train-head .*? --seed (\d+)", out.stdout))
+    assert seeds == sorted(head_seed(config, f"TR{i}", run=r) for i in (4, 5) for r in runs)
+    assert "results/seeds/roc/TR4-seed1_TS4.csv" in out.stdout
+
+
 def test_a_real_root_runs_with_no_generation(tmp_path, real_root):
     config = tmp_path / "real.yaml"
     config.write_text(yaml.safe_dump({"dataset": {"root": str(real_root), "splits": ["train"]},
@@ -84,7 +100,17 @@ def test_invalid_config_fails_before_any_job(tmp_path):
     assert "config key 'synth.noise_sigm' is unknown" in out.stdout + out.stderr
 
 
-def test_small_run_then_incremental_rebuilds(small_run):
+#: the jobs the small config reruns after tracking, after the heads, and of the tracklet sets
+TRACKING_JOBS = {"mot_comparison": 1, "trackeval_export": 1, "tracking_overlay": 1,
+                 "benchmark_table": 1, "all": 1}
+HEAD_JOBS = {"train_head": 5, "train_reference_head": 2, "evaluate_head": 7, "tables": 1,
+             "roc_figures": 1}
+TRACKLET_JOBS = {"tracklets": 15, "tracklet_summary": 1}
+#: what the tracklet sets, or anything upstream of the heads, reruns from the heads on
+FROM_HEADS_JOBS = {**HEAD_JOBS, "track": 3, "mot_metrics": 1, **TRACKING_JOBS}
+
+
+def test_the_small_run_writes_every_artifact_and_then_has_nothing_to_do(small_run):
     tmp_path = small_run
     root = tmp_path / "results" / "data" / "SYN17"
     assert sorted(p.name for p in (root / "train").iterdir()) == [
@@ -109,6 +135,11 @@ def test_small_run_then_incremental_rebuilds(small_run):
     # Nothing to do on a second run.
     again = snakemake(tmp_path, "-n", "all", "--configfile", str(SMALL_CONFIG))
     assert job_counts(again.stdout) == {}, again.stdout[-2000:]
+
+
+def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
+    tmp_path = small_run
+
     # A preview setting reruns only the preview; a rendering setting reruns generation.
     def dry_run_with(section: str, key: str, value: object) -> dict[str, int]:
         edited_config = yaml.safe_load(SMALL_CONFIG.read_text())
@@ -117,11 +148,7 @@ def test_small_run_then_incremental_rebuilds(small_run):
         edited.write_text(yaml.safe_dump(edited_config))
         return job_counts(snakemake(tmp_path, "-n", "all", "--configfile", str(edited)).stdout)
 
-    tracking = {"mot_comparison": 1, "trackeval_export": 1, "tracking_overlay": 1,
-                "benchmark_table": 1, "all": 1}
-    heads = {"train_head": 5, "train_reference_head": 2, "evaluate_head": 7, "tables": 1,
-             "roc_figures": 1}
-    tracklets = {"tracklets": 15, "tracklet_summary": 1}
+    tracking, heads, tracklets = TRACKING_JOBS, HEAD_JOBS, TRACKLET_JOBS
     # Crops feed everything learnt, and the appearance trackers, not the motion tracker.
     from_crops = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
                   **tracklets, **heads, "evaluate_single_shot": 1, "embed_detections": 1,
@@ -140,7 +167,7 @@ def test_small_run_then_incremental_rebuilds(small_run):
     # from them) but not the model.
     assert dry_run_with("embedding", "inference_batch", 64) == from_embedding
     assert dry_run_with("embedding", "compile", "auto") == from_embedding
-    from_heads = {**heads, "track": 3, "mot_metrics": 1, **tracking}
+    from_heads = FROM_HEADS_JOBS
     assert dry_run_with("tracklets", "N", 2) == {**tracklets, **from_heads,
                                                  "evaluate_single_shot": 1}
     assert dry_run_with("head", "epochs", 2) == from_heads
@@ -179,8 +206,13 @@ def test_small_run_then_incremental_rebuilds(small_run):
     assert dry_run_with("tracker", "detector_scores", {**scores, "DPM": [-0.5, 0.3]}) == {
         "track": 3, "mot_metrics": 3, "mot_comparison": 1, "trackeval_export": 1,
         "benchmark_table": 1, "all": 1}
-    # Edits of the code: a copy of the project with one module changed (Snakemake imports
-    # the package beside the Snakefile) reruns what runs that module; a comment, nothing.
+
+
+def test_code_edits_rerun_what_runs_the_edited_module(small_run):
+    """A copy of the project with one module changed (Snakemake imports the package beside
+    the Snakefile) reruns what runs that module; a comment, nothing."""
+    tmp_path, tracking, tracklets = small_run, TRACKING_JOBS, TRACKLET_JOBS
+
     def dry_run_with_edited(module: str, addition: str) -> dict[str, int]:
         project = Path(tempfile.mkdtemp(prefix=f"edited-{module.replace('/', '-')}-",
                                         dir=tmp_path))
@@ -207,7 +239,7 @@ def test_small_run_then_incremental_rebuilds(small_run):
     # tracklets.py: the sets, the heads that learn from them and their evaluations; the
     # trackers only through the retrained head.
     assert dry_run_with_edited("tracklets", "\nEDITED = True\n") == {
-        **tracklets, **from_heads, "evaluate_single_shot": 1}
+        **tracklets, **FROM_HEADS_JOBS, "evaluate_single_shot": 1}
     summary = pd.read_csv(tmp_path / "results" / "tracklets" / "summary.csv")
     assert summary["set"].tolist() == [f"{k}{i}" for k in ("TR", "VAL", "TS")
                                        for i in range(1, 6)]

@@ -30,4 +30,4 @@ default-resources:
 #   embed_features: {gpu: 1, slurm_partition: gpu}
 #   embed_detections: {gpu: 1, slurm_partition: gpu}
 #   train_head: {gpu: 1, slurm_partition: gpu}
-#   train_literal_head: {gpu: 1, slurm_partition: gpu}
+#   train_reference_head: {gpu: 1, slurm_partition: gpu}

@@ -223,7 +223,7 @@ properties:
       bf16: {description: "bf16 autocast of the forward pass in training: auto (where the CPU has it natively), true, false; weights, optimiser and loss stay fp32.", enum: [auto, true, false]}
       seed: {description: "Which training run of the heads: run s trains head TRi from seed + i + 1000 s, so 0 (the default) is seed + i; seed_spread trains TR4 and TR5 as the runs evaluation.spread_seeds. Changing it retrains the heads and what reads them, nothing upstream.", type: integer, minimum: 0, maximum: 1000000}
       per_set:
-        description: "Settings of single heads that differ from the ones above, e.g. {TR3: {lr: 0.1}}; changing one reruns only that head, its evaluations, the tables (and tracking if it is tracker.head)."
+        description: "Settings of single heads that differ from the ones above, e.g. {TR3: {lr: 0.1}}; changing one (a seed too: another run of that head alone) reruns only that head, its evaluation job, the tables (and tracking if it is tracker.head)."
         type: object
         additionalProperties: false
         patternProperties:
@@ -244,7 +244,7 @@ properties:
         type: array
         minItems: 2
         uniqueItems: true
-        items: {type: integer, minimum: 0}
+        items: {type: integer, minimum: 0, maximum: 1000000}
   tracker:
     description: The online tracker and its variants.
     type: object
