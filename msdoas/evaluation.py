@@ -101,24 +101,27 @@ def _write_roc(scores: np.ndarray, labels: np.ndarray, out: Path, what: str) -> 
              table["auc"].iloc[0], f1, f1_th, accuracy, acc_th)
 
 
-def _paired(tracklets: list[Path], outs: list[Path]) -> None:
+def _score_sets(tracklets: list[Path], feature_paths: list[Path], outs: list[Path],
+                model: str, scorer) -> None:
+    """ROC file ``outs[k]`` of ``scorer(bank, set)`` on ``tracklets[k]``: the features of
+    all the sets are loaded once, so one job scores a model on the five test sets."""
+    from msdoas.features import load_tracklet_features
     if len(tracklets) != len(outs) or not tracklets:
         raise MsdoasError(f"evaluate: give one --out per --tracklets set, in the same order "
                           f"(got {len(tracklets)} sets and {len(outs)} outputs)")
+    bank, sets = load_tracklet_features(tracklets, feature_paths)
+    for path, data, out in zip(tracklets, sets, outs):
+        _write_roc(scorer(bank, data), data.label, out, f"{model} on {path}")
 
 
 def evaluate_head(head_path: Path, tracklets: list[Path], feature_paths: list[Path],
                   outs: list[Path]) -> None:
     """Stage evaluate: the ROC table of one head on each test set, ``outs[k]`` for
-    ``tracklets[k]`` (``results/roc/``). One job per head: the features and the head are
-    loaded once for the five test sets, not once per cell."""
-    from msdoas.features import load_tracklet_features
+    ``tracklets[k]`` (``results/roc/``), the head loaded once."""
     from msdoas.head import load_head, score
-    _paired(tracklets, outs)
-    bank, sets = load_tracklet_features(tracklets, feature_paths)
     head = load_head(head_path)
-    for path, data, out in zip(tracklets, sets, outs):
-        _write_roc(score(head, bank, data), data.label, out, f"{head_path} on {path}")
+    _score_sets(tracklets, feature_paths, outs, str(head_path),
+                lambda bank, data: score(head, bank, data))
 
 
 def evaluate_single_shot(tracklets: list[Path], feature_paths: list[Path], outs: list[Path]
@@ -126,13 +129,12 @@ def evaluate_single_shot(tracklets: list[Path], feature_paths: list[Path], outs:
     """Stage evaluate, baseline: the single-shot DoAS of x0 against the latest x1 on each
     test set (``outs[k]`` for ``tracklets[k]``)."""
     from msdoas.doas import single_shot_doas
-    from msdoas.features import load_tracklet_features
-    _paired(tracklets, outs)
-    bank, sets = load_tracklet_features(tracklets, feature_paths)
-    x = bank.matrix.numpy()
-    for path, data, out in zip(tracklets, sets, outs):
-        _write_roc(single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]]), data.label, out,
-                   f"{SINGLE_SHOT} on {path}")
+
+    def single_shot(bank, data) -> np.ndarray:
+        x = bank.matrix.numpy()
+        return single_shot_doas(x[data.rows[:, 0]], x[data.rows[:, 1]])
+
+    _score_sets(tracklets, feature_paths, outs, SINGLE_SHOT, single_shot)
 
 
 TABLES = (("f1", "Maximum F1 score [%] and its threshold (grid: the maximum over the "

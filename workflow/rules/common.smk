@@ -22,3 +22,16 @@ PREVIEWS = expand("results/preview/{seq}.jpg",
 wildcard_constraints:
     split="train|test|val",
     base=r"SYN-\d+",
+
+
+def test_set_paths(indices):
+    """The tracklet files of the test sets TS<j>, j in ``indices``."""
+    return expand("results/tracklets/TS{j}.parquet", j=indices)
+
+
+def evaluate_shell(model):
+    """The shell of one evaluate job: ``model`` (``{input.model:q}``, a head file, or
+    ``ssdoas``) on the rule's test sets, one ROC file each."""
+    return (f"python -m msdoas evaluate --threads {{threads}} --model {model}"
+            " --tracklets {input.tracklets:q} --features {input.features:q} --out {output:q}"
+            " 2> {log:q}")

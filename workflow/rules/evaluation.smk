@@ -15,7 +15,7 @@ wildcard_constraints:
     head=r"((concat|distances)-)?TR[1-5]",
 
 
-TEST_SETS = expand("results/tracklets/TS{j}.parquet", j=range(1, 6))
+TEST_SETS = test_set_paths(range(1, 6))
 
 
 rule evaluate_head:
@@ -37,9 +37,7 @@ rule evaluate_head:
     log:
         "results/logs/roc/{head}.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model {input.model:q}"
-        " --tracklets {input.tracklets:q} --features {input.features:q} --out {output:q}"
-        " 2> {log:q}"
+        evaluate_shell("{input.model:q}")
 
 
 rule evaluate_single_shot:
@@ -60,9 +58,7 @@ rule evaluate_single_shot:
     log:
         "results/logs/roc/ssdoas.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model ssdoas"
-        " --tracklets {input.tracklets:q} --features {input.features:q} --out {output:q}"
-        " 2> {log:q}"
+        evaluate_shell("ssdoas")
 
 
 rule tables:

@@ -110,7 +110,7 @@ rule evaluate_head_seed:
     """One spread head on TS4 and TS5 (one job: the features are loaded once)."""
     input:
         model="results/seeds/TR{i}-seed{s}.pt",
-        tracklets=expand("results/tracklets/TS{j}.parquet", j=SPREAD_TEST_SETS),
+        tracklets=test_set_paths(SPREAD_TEST_SETS),
         features=FEATURES,
     output:
         expand("results/seeds/roc/TR{{i}}-seed{{s}}_TS{j}.csv", j=SPREAD_TEST_SETS),
@@ -127,9 +127,7 @@ rule evaluate_head_seed:
     log:
         "results/logs/seeds/roc_TR{i}-seed{s}.log",
     shell:
-        "python -m msdoas evaluate --threads {threads} --model {input.model:q}"
-        " --tracklets {input.tracklets:q} --features {input.features:q} --out {output:q}"
-        " 2> {log:q}"
+        evaluate_shell("{input.model:q}")
 
 
 rule seed_spread:
