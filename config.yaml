@@ -98,6 +98,8 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
 
 evaluation:
   ablation_train_set: TR5   # the literal concat head is trained on this set
+  ablation_epochs: 4        # ... for this many epochs (its separable layer stays at chance
+                            # however long it trains: 51-54% on VAL5 over 12 epochs)
   baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
   spread_seeds: [1, 2, 3]   # head.seed runs of `snakemake --cores 2 seed_spread` (not in all):
                             # TR4 and TR5 trained once per run, mean +- sd on TS4 and TS5
@@ -126,18 +128,22 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
                          # corrected Kalman box, which lags low-IoU matches)
   coast_frames: 5        # a lost track is still reported, at its Kalman prediction, for
                          # this many frames (0: only matched tracks are reported)
+  coast_min_hits: 0      # ... if it was matched at least this often (0: every confirmed
+                         # track; tune tries 5 and 10: a real detector's short false tracks)
   reid: true             # re-identify lost tracks by appearance alone, outside the gate
   reid_similarity: 0.9   # ... where DoAS >= reid_similarity
   reid_radius: 2.0       # ... and the centre is within reid_radius track heights
   variant_settings:      # per-variant values of the keys above: the tune target's winners
                          # (results/tuning/best.yaml, chosen on the val/ sequences from
                          # the values above; README: Tracking)
-    msdoas: {appearance_weight: 0.4, coast_frames: 5, gating: true, max_age: 60,
-             max_cost: 0.8, min_hits: 2, reid_similarity: 0.95, tentative_iou: 0.5}
-    ssdoas: {appearance_weight: 0.3, coast_frames: 5, gating: true, max_age: 60,
-             max_cost: 0.7, min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.3}
-    motion: {coast_frames: 5, gating: false, max_age: 60, max_cost: 0.7, min_hits: 2,
+    msdoas: {appearance_weight: 0.4, coast_frames: 5, coast_min_hits: 0, gating: true,
+             max_age: 60, max_cost: 0.8, min_hits: 2, reid_similarity: 0.95,
+             tentative_iou: 0.5}
+    ssdoas: {appearance_weight: 0.3, coast_frames: 5, coast_min_hits: 0, gating: true,
+             max_age: 60, max_cost: 0.7, min_hits: 2, reid_similarity: 0.9,
              tentative_iou: 0.3}
+    motion: {coast_frames: 5, coast_min_hits: 0, gating: false, max_age: 60, max_cost: 0.7,
+             min_hits: 2, tentative_iou: 0.3}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
 
@@ -149,6 +155,7 @@ tuning:                  # snakemake --cores 2 tune: settings tried on the valid
     min_hits: [2, 3]
     max_age: [30, 60]
     coast_frames: [0, 2, 5, 8]
+    coast_min_hits: [0, 5, 10]
     tentative_iou: [0.3, 0.5]
     gating: [true, false]
     reid_similarity: [0.8, 0.9, 0.95]

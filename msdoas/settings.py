@@ -82,10 +82,13 @@ def _train_head(config: dict[str, Any], train_set: str, contrast: str | None = N
                 ) -> dict[str, Any]:
     """The head settings of ``train_set`` (TR1..TR5) with its ``per_set`` overrides, so
     a change to one head's overrides reruns only that head; ``contrast``: the literal
-    ``concat`` head of the ablation. The seed is not a setting: it is the job's --seed."""
+    ``concat`` head of the ablation (``evaluation.ablation_epochs``: it stays at chance
+    however long it trains, so it need not cost the heads' epochs). The seed is not a setting: it is the job's --seed."""
     section = {k: v for k, v in _head_section(config, train_set).items() if k != "seed"}
     if contrast is not None:
         section["contrast"] = contrast
+    if contrast == "concat":
+        section["epochs"] = config["evaluation"]["ablation_epochs"]
     return section
 
 

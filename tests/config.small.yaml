@@ -59,6 +59,7 @@ head:
   weight_decay: 0.0005
 evaluation:
   ablation_train_set: TR5
+  ablation_epochs: 1
   baseline_train_set: TR4
   spread_seeds: [1, 2]
 tracker:

@@ -169,11 +169,20 @@ def test_head_seeds_are_runs_of_the_one_seed(config):
                 == stage_settings(config, "train-head", train_set=s))
 
 
-def test_the_literal_head_gets_the_concat_contrast(config):
+def test_the_literal_head_gets_the_concat_contrast_and_the_ablation_epochs(config):
     literal = stage_settings(config, "train-head", train_set="TR5", contrast="concat")
     assert literal == {**stage_settings(config, "train-head", train_set="TR5"),
-                       "contrast": "concat"}
+                       "contrast": "concat",
+                       "epochs": config["evaluation"]["ablation_epochs"]}
     assert HeadSettings.from_config(literal).arch().contrast == "concat"
+    # The distance-set baseline trains exactly as the heads (head.epochs).
+    baseline = stage_settings(config, "train-head", train_set="TR4", contrast="distances")
+    assert baseline["epochs"] == config["head"]["epochs"]
+    edited = copy.deepcopy(config)
+    edited["evaluation"]["ablation_epochs"] = 7
+    assert stage_settings(edited, "train-head", train_set="TR5", contrast="concat")["epochs"] == 7
+    assert (stage_settings(edited, "train-head", train_set="TR5")
+            == stage_settings(config, "train-head", train_set="TR5"))
 
 
 def test_unknown_stage_and_strict_settings(config):

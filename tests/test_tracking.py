@@ -171,6 +171,22 @@ def test_a_lost_track_is_reported_at_its_prediction_for_coast_frames_only():
     assert len(shrinking.state) == 1
 
 
+def test_coast_min_hits_coasts_only_tracks_matched_that_often():
+    def coasted_after(matches: int) -> list[list[int]]:
+        tracker = Tracker(TrackerSettings(min_hits=1, max_age=10, coast_frames=2,
+                                          coast_min_hits=4), "motion")
+        for step in range(matches):
+            tracker.update(np.array([[10.0 + 5 * step, 10, 20, 50]]), np.array([0.9]))
+        return [[t for t, _, _ in tracker.update(np.zeros((0, 4)), np.zeros(0))]
+                for _ in range(3)]
+
+    assert coasted_after(3) == [[], [], []]  # a young track is not extrapolated
+    assert coasted_after(4) == [[1], [1], []]  # an established one is, coast_frames long
+    # Matched tracks are reported whatever their age.
+    young = Tracker(TrackerSettings(min_hits=1, coast_min_hits=50), "motion")
+    assert [t for t, _, _ in young.update(np.array([[10.0, 10, 20, 50]]), np.array([0.9]))] == [1]
+
+
 def test_report_box_detection_gives_the_matched_box_kalman_the_filtered_one():
     boxes = [np.array([[10.0 + 5 * k + (3 if k == 3 else 0), 10, 20, 50]]) for k in range(4)]
     reported = {}

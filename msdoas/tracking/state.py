@@ -42,6 +42,7 @@ class TrackState(RowArrays):
     mean: np.ndarray  # (A, 8) Kalman means
     cov: np.ndarray  # (A, 8, 8) Kalman covariances
     streak: np.ndarray  # (A,) consecutive matches up to the last frame
+    hits: np.ndarray  # (A,) matches over the track's life
     since_update: np.ndarray  # (A,) frames since the last match
     confirmed: np.ndarray  # (A,) bool: reported
     score: np.ndarray  # (A,) score of the last matched detection
@@ -50,7 +51,7 @@ class TrackState(RowArrays):
     @classmethod
     def empty(cls) -> "TrackState":
         count = np.zeros(0, np.int64)
-        return cls(count, np.zeros((0, 8)), np.zeros((0, 8, 8)), count, count,
+        return cls(count, np.zeros((0, 8)), np.zeros((0, 8, 8)), count, count, count,
                    np.zeros(0, bool), np.zeros(0), np.zeros((0, 4)))
 
     @classmethod
@@ -58,16 +59,17 @@ class TrackState(RowArrays):
              boxes: np.ndarray, confirmed: bool) -> "TrackState":
         """New tracks after their first match (confirmed at once if ``min_hits <= 1``)."""
         n = len(ids)
-        return cls(ids, mean, cov, np.ones(n, np.int64), np.zeros(n, np.int64),
-                   np.full(n, confirmed), scores, boxes)
+        return cls(ids, mean, cov, np.ones(n, np.int64), np.ones(n, np.int64),
+                   np.zeros(n, np.int64), np.full(n, confirmed), scores, boxes)
 
-    def reported(self, coast_frames: int, detection_boxes: bool
+    def reported(self, coast_frames: int, detection_boxes: bool, coast_min_hits: int = 0
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R,) ids, (R, 4) x y w h boxes and (R,) scores of the confirmed tracks matched in
         this frame (their detections' boxes if ``detection_boxes``, else the Kalman means)
         and of those lost for up to ``coast_frames`` frames, at their predictions: the gt
         goes on through an occlusion, and most people come out of it where predicted."""
-        shown = np.flatnonzero(self.confirmed & (self.since_update <= coast_frames))
+        shown = np.flatnonzero(self.confirmed & ((self.since_update == 0) | (
+            (self.since_update <= coast_frames) & (self.hits >= coast_min_hits))))
         matched = self.since_update[shown] == 0
         boxes = xyah_to_xywh(self.mean[shown])
         if detection_boxes:

@@ -42,6 +42,7 @@ class TrackerSettings(StageSettings):
     gating: bool = True
     report_box: str = "detection"
     coast_frames: int = 5
+    coast_min_hits: int = 0
     reid: bool = True
     reid_similarity: float = 0.9
     reid_radius: float = 2.0
@@ -146,7 +147,8 @@ class Tracker:
         self._age_and_prune(np.concatenate([still_left, missed]))
         # 8. Report the confirmed tracks matched now, and those lost for up to coast_frames
         #    at their predicted boxes.
-        return self.state.reported(s.coast_frames, s.report_box == "detection")
+        return self.state.reported(s.coast_frames, s.report_box == "detection",
+                                   s.coast_min_hits)
 
     def _predict(self) -> np.ndarray | None:
         """Kalman-predict every track; returns their projected covariances (or None)."""
@@ -175,6 +177,7 @@ class Tracker:
             state.mean[rows], state.cov[rows], measured[dets], projected_cov[rows])
         self.appearance.remember(rows, dets)
         state.streak[rows] += 1
+        state.hits[rows] += 1
         state.since_update[rows] = 0
         state.score[rows] = scores[dets]
         state.box[rows] = boxes[dets]

@@ -235,9 +235,10 @@ properties:
   evaluation:
     type: object
     additionalProperties: false
-    required: [ablation_train_set, baseline_train_set, spread_seeds]
+    required: [ablation_train_set, ablation_epochs, baseline_train_set, spread_seeds]
     properties:
       ablation_train_set: {description: Training set of the literal concat head., enum: [TR1, TR2, TR3, TR4, TR5]}
+      ablation_epochs: {description: "Epochs of the literal concat head (in place of head.epochs): its separable layer stays at chance however long it trains.", type: integer, minimum: 1, maximum: 1000}
       baseline_train_set: {description: "Training set of the distance-set baseline (an MLP on the sorted single-shot distances of x0 to x1..xT, no LSTM).", enum: [TR1, TR2, TR3, TR4, TR5]}
       spread_seeds:
         description: "head.seed runs of the seed_spread target (not part of all): TR4 and TR5 are trained once per run, and their max accuracy on TS4 and TS5 is given as mean and sd."
@@ -288,6 +289,7 @@ properties:
       gating: {description: Kalman chi-square gating of first-stage pairs., type: boolean}
       report_box: {description: "What a matched track reports: its matched detection's box (detection), or the Kalman-corrected box (kalman); default detection.", enum: [detection, kalman]}
       coast_frames: {description: "Frames a lost confirmed track is still reported, at its Kalman prediction (0: only tracks matched in the frame).", type: integer, minimum: 0}
+      coast_min_hits: {description: "Matches a lost track must have had over its life to be coasted (0: every confirmed track); default 0.", type: integer, minimum: 0}
       reid: {description: "Re-identify lost tracks by appearance alone, outside the Kalman gate (appearance variants); default true.", type: boolean}
       reid_similarity: {description: "Smallest DoAS of a re-identification; default 0.9.", type: number, minimum: 0, maximum: 1}
       reid_radius: {description: "Largest distance of a re-identified detection's centre from a lost track's prediction, in track heights; default 2.", type: number, exclusiveMinimum: 0}
