@@ -1,6 +1,7 @@
-"""Huge-page tensors (THP_MEM_ALLOC_ENABLE) on and off, for short jobs like the pipeline's.
+"""Huge-page tensors (THP_MEM_ALLOC_ENABLE), or the jobs' malloc settings, on and off,
+for short jobs like the pipeline's.
 
-    python bench/hugepages.py [--repeats 3] [--out FILE.json]
+    python bench/hugepages.py [--setting hugepages|malloc] [--repeats 3] [--out FILE.json]
 
 PyTorch's CPU allocator reads ``THP_MEM_ALLOC_ENABLE`` once: set to 1, large blocks are
 2 MiB-aligned and advised as transparent huge pages (512x fewer page faults, but each
@@ -10,6 +11,11 @@ workload runs in a fresh process (a pipeline job pays its first touches, not a w
 allocator's), with the setting off and on alternately, ``--repeats`` times each. It prints
 the median wall, user and system seconds per setting and the ratio on / off (below 1:
 huge pages win). Not a test: it asserts nothing.
+
+``--setting malloc`` measures instead what every ``python -m msdoas`` job does first
+(``msdoas.cli.keep_freed_memory``: glibc keeps freed memory for the next array instead of
+unmapping it), off (``MSDOAS_MALLOC=default``) and on, with huge-page tensors off; the
+hugepages runs leave glibc as it is.
 
 Workloads: ``embed``, the default embedding net's eager bf16 forward over 1,536 crops in
 the config's inference batches (an embed job); ``score``, the default head scoring two
@@ -88,6 +94,8 @@ def fresh() -> None:
 
 def worker(name: str) -> None:
     """Run one workload in this process; print its wall, user and system seconds."""
+    from msdoas.cli import keep_freed_memory
+    keep_freed_memory()  # as a job does (a no-op under MSDOAS_MALLOC=default)
     torch_threads = os.environ.get("OMP_NUM_THREADS")
     import torch
     if torch_threads:
@@ -101,24 +109,26 @@ def worker(name: str) -> None:
                       "sys": usage.ru_stime - before.ru_stime}))
 
 
-def run_once(name: str, huge: bool) -> dict[str, float]:
-    env = {**os.environ, "THP_MEM_ALLOC_ENABLE": "1" if huge else "0", "OMP_NUM_THREADS": "1"}
+def run_once(name: str, on: bool, setting: str = "hugepages") -> dict[str, float]:
+    huge, keep = (on, False) if setting == "hugepages" else (False, on)
+    env = {**os.environ, "THP_MEM_ALLOC_ENABLE": "1" if huge else "0", "OMP_NUM_THREADS": "1",
+           "MSDOAS_MALLOC": "keep" if keep else "default"}
     out = subprocess.run([sys.executable, __file__, "--worker", name], env=env, check=True,
                          capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def measure(repeats: int) -> list[dict]:
+def measure(repeats: int, setting: str = "hugepages") -> list[dict]:
     rows = []
     for name in WORKLOADS:
         runs: dict[bool, list[dict[str, float]]] = {False: [], True: []}
         for _ in range(repeats):  # alternated, so a change of the machine's state hits both
-            for huge in (False, True):
-                runs[huge].append(run_once(name, huge))
-        row = {"workload": name}
-        for huge, label in ((False, "off"), (True, "on")):
+            for on in (False, True):
+                runs[on].append(run_once(name, on, setting))
+        row = {"workload": name, "setting": setting}
+        for on, label in ((False, "off"), (True, "on")):
             for key in ("wall", "user", "sys"):
-                row[f"{key}_{label}"] = statistics.median(r[key] for r in runs[huge])
+                row[f"{key}_{label}"] = statistics.median(r[key] for r in runs[on])
         row["ratio"] = row["wall_on"] / row["wall_off"]
         rows.append(row)
     return rows
@@ -126,6 +136,7 @@ def measure(repeats: int) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--setting", choices=("hugepages", "malloc"), default="hugepages")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", help="also write the rows as JSON here")
     parser.add_argument("--worker", choices=WORKLOADS, help=argparse.SUPPRESS)
@@ -133,7 +144,7 @@ def main() -> None:
     if args.worker:
         worker(args.worker)
         return
-    rows = measure(args.repeats)
+    rows = measure(args.repeats, args.setting)
     print("| workload | wall off [s] | wall on [s] | sys off [s] | sys on [s] | on / off |")
     print("|---|---|---|---|---|---|")
     for r in rows:

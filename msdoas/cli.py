@@ -9,6 +9,7 @@ run by hand with the project's settings.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import logging
 import os
@@ -411,8 +412,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: glibc ``mallopt`` parameters of a job (M_MMAP_THRESHOLD, M_TRIM_THRESHOLD, M_TOP_PAD):
+#: arrays up to 1 GiB come from the heap, and freed memory stays there for the next array.
+MALLOC_PARAMETERS = {-3: 1 << 30, -1: (1 << 31) - 1, -2: 256 << 20}
+#: set to ``default`` to leave the C allocator as it is (``bench/hugepages.py --setting malloc``)
+MALLOC_VARIABLE = "MSDOAS_MALLOC"
+_GLIBC_MALLOC_VARIABLES = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_")
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc reuse freed memory instead of returning it to the system at once.
+
+    By default glibc maps each large array afresh and unmaps it when freed, so a job that
+    makes many batch-sized arrays faults in every page of each one again: on this project's
+    machine an evaluate or embed job spent a third of its time in those faults
+    (2026-12-15: 13-16 s -> 10.6-10.8 s, embed jobs 9-10 s -> 7.1 s). A job's memory then
+    stays at its high-water mark until it exits. Not done where the user set glibc's own
+    variables or ``MSDOAS_MALLOC=default``, or where the C library has no ``mallopt``."""
+    if os.environ.get(MALLOC_VARIABLE) == "default" or any(
+            variable in os.environ for variable in _GLIBC_MALLOC_VARIABLES):
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    return all(mallopt(parameter, value) == 1 for parameter, value in MALLOC_PARAMETERS.items())
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    keep_freed_memory()
     if getattr(args, "threads", None):
         # Before torch or NumPy's BLAS start their pools: a job uses the threads its rule
         # was given, so parallel jobs do not oversubscribe the cores.

@@ -3,6 +3,7 @@ JSON or from the config, with plain errors (no traceback) for bad settings."""
 
 from __future__ import annotations
 
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -179,3 +180,51 @@ def test_train_head_by_hand_takes_the_configs_head_seed(monkeypatch, tmp_path, g
     assert main(args + (["--seed", given] if given else [])) == 0
     want = int(given) if given else config["seed"] + 4 + expected_offset
     assert seen["seed"] == want
+
+
+class _FakeLibc:
+    def __init__(self, accepts: bool = True) -> None:
+        self.calls: list[tuple[int, int]] = []
+        self.accepts = accepts
+
+    def mallopt(self, parameter: int, value: int) -> int:
+        self.calls.append((parameter, value))
+        return 1 if self.accepts else 0
+
+
+def test_jobs_keep_freed_memory_unless_the_user_chose(monkeypatch):
+    from msdoas import cli
+    for variable in (cli.MALLOC_VARIABLE, *cli._GLIBC_MALLOC_VARIABLES):
+        monkeypatch.delenv(variable, raising=False)
+    fake = _FakeLibc()
+    monkeypatch.setattr(cli.ctypes, "CDLL", lambda name: fake)
+    assert cli.keep_freed_memory()
+    assert fake.calls == list(cli.MALLOC_PARAMETERS.items())
+    # A C library that refuses a parameter: reported, nothing else fails.
+    monkeypatch.setattr(cli.ctypes, "CDLL", lambda name: _FakeLibc(accepts=False))
+    assert not cli.keep_freed_memory()
+    # The user's own choice is left alone: MSDOAS_MALLOC=default, or glibc's variables.
+    fake = _FakeLibc()
+    monkeypatch.setattr(cli.ctypes, "CDLL", lambda name: fake)
+    monkeypatch.setenv(cli.MALLOC_VARIABLE, "default")
+    assert not cli.keep_freed_memory()
+    monkeypatch.delenv(cli.MALLOC_VARIABLE)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "0")
+    assert not cli.keep_freed_memory()
+    assert fake.calls == []
+    # No mallopt (another C library): nothing happens.
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_")
+    monkeypatch.setattr(cli.ctypes, "CDLL", lambda name: object())
+    assert not cli.keep_freed_memory()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+def test_keep_freed_memory_takes_on_glibc():
+    code = ("import os\n"
+            "for v in ('MSDOAS_MALLOC', 'MALLOC_MMAP_THRESHOLD_', 'MALLOC_TRIM_THRESHOLD_',"
+            " 'MALLOC_TOP_PAD_'):\n    os.environ.pop(v, None)\n"
+            "from msdoas.cli import keep_freed_memory; print(keep_freed_memory())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    expected = "True" if platform.libc_ver()[0] == "glibc" else "False"
+    assert out.stdout.strip() == expected
