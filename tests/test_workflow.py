@@ -170,7 +170,9 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     from_heads = FROM_HEADS_JOBS
     assert dry_run_with("tracklets", "N", 2) == {**tracklets, **from_heads,
                                                  "evaluate_single_shot": 1}
-    assert dry_run_with("head", "epochs", 2) == from_heads
+    # The literal head trains evaluation.ablation_epochs, not head.epochs.
+    assert dry_run_with("head", "epochs", 2) == {
+        **from_heads, "train_reference_head": 1, "evaluate_head": HEAD_JOBS["evaluate_head"] - 1}
     # Another run of the heads (head.seed) retrains every head, the reference ones too.
     assert dry_run_with("head", "seed", 1) == from_heads
     # One head's own setting reruns that head, its evaluation job and the tables; the
@@ -181,9 +183,14 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     # TR4's own settings also rerun the distance-set baseline, which trains on TR4.
     assert dry_run_with("head", "per_set", {"TR4": {"lr": 0.1}}) == {
         **one_head, "train_reference_head": 1, "evaluate_head": 2}
+    # TR5's epochs are not the literal head's (it trains on TR5 for ablation_epochs).
     assert dry_run_with("head", "per_set", {"TR5": {"epochs": 2}}) == {
+        **one_head, "track": 3, "mot_metrics": 1, **tracking}
+    assert dry_run_with("head", "per_set", {"TR5": {"lr": 0.1}}) == {
         **one_head, "train_reference_head": 1, "evaluate_head": 2, "track": 3,
         "mot_metrics": 1, **tracking}
+    assert dry_run_with("evaluation", "ablation_epochs", 2) == {
+        "train_reference_head": 1, "evaluate_head": 1, **after_tables}
     # A tracker setting reruns only tracking and its metrics; a variant's own setting
     # only that variant's track jobs.
     assert dry_run_with("tracker", "min_iou", 0.2) == {"track": 9, "mot_metrics": 3,
