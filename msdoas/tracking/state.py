@@ -8,10 +8,14 @@ strategy's memory) the same ``select`` and ``extend``, so they stay row-aligned.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from msdoas.boxes import xyah_to_xywh
+
+if TYPE_CHECKING:
+    from msdoas.tracking.tracker import TrackerSettings
 
 MIN_COASTED_SIZE = 1.0  # pixels: the smallest width and height a coasted box is reported at
 
@@ -62,17 +66,19 @@ class TrackState(RowArrays):
         return cls(ids, mean, cov, np.ones(n, np.int64), np.ones(n, np.int64),
                    np.zeros(n, np.int64), np.full(n, confirmed), scores, boxes)
 
-    def reported(self, coast_frames: int, detection_boxes: bool, coast_min_hits: int = 0
+    def reported(self, settings: "TrackerSettings"
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R,) ids, (R, 4) x y w h boxes and (R,) scores of the confirmed tracks matched in
-        this frame (their detections' boxes if ``detection_boxes``, else the Kalman means)
-        and of those lost for up to ``coast_frames`` frames, at their predictions: the gt
-        goes on through an occlusion, and most people come out of it where predicted."""
+        this frame (their detections' boxes under ``report_box: detection``, else the Kalman
+        means) and of those lost for up to ``coast_frames`` frames and matched at least
+        ``coast_min_hits`` times, at their predictions: the gt goes on through an occlusion,
+        and most people come out of it where predicted."""
         shown = np.flatnonzero(self.confirmed & ((self.since_update == 0) | (
-            (self.since_update <= coast_frames) & (self.hits >= coast_min_hits))))
+            (self.since_update <= settings.coast_frames)
+            & (self.hits >= settings.coast_min_hits))))
         matched = self.since_update[shown] == 0
         boxes = xyah_to_xywh(self.mean[shown])
-        if detection_boxes:
+        if settings.report_box == "detection":
             boxes[matched] = self.box[shown][matched]
         # A prediction whose size the velocities drove under a pixel is no person's box.
         sized = matched | (boxes[:, 2:] >= MIN_COASTED_SIZE).all(axis=1)

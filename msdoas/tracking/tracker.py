@@ -145,10 +145,8 @@ class Tracker:
             self._births(left_high, measured, scores, boxes)
         # 7. Age the unmatched tracks; end those lost too long (or tentative and missed).
         self._age_and_prune(np.concatenate([still_left, missed]))
-        # 8. Report the confirmed tracks matched now, and those lost for up to coast_frames
-        #    at their predicted boxes.
-        return self.state.reported(s.coast_frames, s.report_box == "detection",
-                                   s.coast_min_hits)
+        # 8. Report the confirmed tracks matched now, and the lost ones coasted (predicted).
+        return self.state.reported(s)
 
     def _predict(self) -> np.ndarray | None:
         """Kalman-predict every track; returns their projected covariances (or None)."""
