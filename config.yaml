@@ -130,20 +130,25 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
                          # this many frames (0: only matched tracks are reported)
   coast_min_hits: 0      # ... if it was matched at least this often (0: every confirmed
                          # track; tune tries 5 and 10: a real detector's short false tracks)
+  coast_min_precision: 0.5  # ... while at least this share of the sequence's coasted frames
+                         # so far were bridged (matched again within coast_frames): an
+                         # estimate of the coasted boxes' precision; 0: always coast. 0.5 (a
+                         # coasted box as often right as wrong) is where tune starts; its
+                         # grid goes down from there, a lower value kept only where it pays
   reid: true             # re-identify lost tracks by appearance alone, outside the gate
   reid_similarity: 0.9   # ... where DoAS >= reid_similarity
   reid_radius: 2.0       # ... and the centre is within reid_radius track heights
   variant_settings:      # per-variant values of the keys above: the tune target's winners
                          # (results/tuning/best.yaml, chosen on the val/ sequences from
                          # the values above; README: Tracking)
-    msdoas: {appearance_weight: 0.4, coast_frames: 5, coast_min_hits: 0, gating: true,
-             max_age: 60, max_cost: 0.8, min_hits: 2, reid_similarity: 0.95,
-             tentative_iou: 0.5}
-    ssdoas: {appearance_weight: 0.3, coast_frames: 5, coast_min_hits: 0, gating: true,
-             max_age: 60, max_cost: 0.7, min_hits: 2, reid_similarity: 0.9,
-             tentative_iou: 0.3}
-    motion: {coast_frames: 5, coast_min_hits: 0, gating: false, max_age: 60, max_cost: 0.7,
-             min_hits: 2, tentative_iou: 0.3}
+    msdoas: {appearance_weight: 0.4, coast_frames: 5, coast_min_hits: 0,
+             coast_min_precision: 0.3, gating: true, max_age: 60, max_cost: 0.8,
+             min_hits: 2, reid_similarity: 0.95, tentative_iou: 0.5}
+    ssdoas: {appearance_weight: 0.3, coast_frames: 5, coast_min_hits: 0,
+             coast_min_precision: 0.3, gating: true, max_age: 60, max_cost: 0.7,
+             min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.3}
+    motion: {coast_frames: 5, coast_min_hits: 0, coast_min_precision: 0.3, gating: false,
+             max_age: 60, max_cost: 0.7, min_hits: 2, tentative_iou: 0.3}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
 
@@ -156,6 +161,7 @@ tuning:                  # snakemake --cores 2 tune: settings tried on the valid
     max_age: [30, 60]
     coast_frames: [0, 2, 5, 8]
     coast_min_hits: [0, 5, 10]
+    coast_min_precision: [0.5, 0.4, 0.3, 0.0]
     tentative_iou: [0.3, 0.5]
     gating: [true, false]
     reid_similarity: [0.8, 0.9, 0.95]

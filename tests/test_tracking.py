@@ -187,6 +187,41 @@ def test_coast_min_hits_coasts_only_tracks_matched_that_often():
     assert [t for t, _, _ in young.update(np.array([[10.0, 10, 20, 50]]), np.array([0.9]))] == [1]
 
 
+def test_coast_min_precision_stops_coasting_where_lost_tracks_do_not_come_back():
+    """Three people 300 px apart; person 1 leaves for good, then person 2: two tracks lost
+    for more than coast_frames, no bridged gap. With coast_min_precision 0.5 the third lost
+    track is no longer coasted; with 0 (always) it is."""
+    people = np.array([[10.0, 10, 20, 50], [300.0, 10, 20, 50], [600.0, 10, 20, 50]])
+    present = [[0, 1, 2]] * 3 + [[1, 2]] * 4 + [[2]] * 4 + [[]]
+
+    def reported(min_precision: float) -> tuple[list[list[int]], Tracker]:
+        tracker = Tracker(TrackerSettings(min_hits=1, max_age=20, coast_frames=2,
+                                          coast_min_precision=min_precision), "motion")
+        frames = [[t for t, _, _ in tracker.update(people[who], np.full(len(who), 0.9))]
+                  for who in present]
+        return frames, tracker
+
+    always, tracker = reported(0.0)
+    adaptive, adaptive_tracker = reported(0.5)
+    assert always[3] == adaptive[3] == [1, 2, 3]  # a sequence starts by coasting
+    assert always[-1] == [3] and adaptive[-1] == []  # after two failures it stops
+    assert (adaptive_tracker.coasting.bridged, adaptive_tracker.coasting.failed) == (0, 2)
+    assert adaptive_tracker.coasting.precision(2) == pytest.approx(2 / 6)
+    assert always[:-1] == adaptive[:-1]  # only the reporting changes, never the matching
+    assert tracker.state.ids.tolist() == adaptive_tracker.state.ids.tolist()
+
+
+def test_a_bridged_gap_counts_its_coasted_frames():
+    tracker = Tracker(TrackerSettings(min_hits=1, max_age=20, coast_frames=3,
+                                      coast_min_precision=0.5), "motion")
+    box = np.array([[10.0, 10, 20, 50]])
+    for seen in [True] * 3 + [False] * 2 + [True] * 2:
+        frame = tracker.update(box if seen else np.zeros((0, 4)), np.full(int(seen), 0.9))
+        assert [t for t, _, _ in frame] == [1]  # coasted through the gap, then matched
+    assert (tracker.coasting.bridged, tracker.coasting.failed) == (2, 0)
+    assert tracker.coasting.precision(3) == 1.0
+
+
 def test_report_box_detection_gives_the_matched_box_kalman_the_filtered_one():
     boxes = [np.array([[10.0 + 5 * k + (3 if k == 3 else 0), 10, 20, 50]]) for k in range(4)]
     reported = {}

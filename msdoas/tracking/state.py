@@ -15,6 +15,7 @@ import numpy as np
 from msdoas.boxes import xyah_to_xywh
 
 if TYPE_CHECKING:
+    from msdoas.tracking.kalman import KalmanFilter
     from msdoas.tracking.tracker import TrackerSettings
 
 MIN_COASTED_SIZE = 1.0  # pixels: the smallest width and height a coasted box is reported at
@@ -66,16 +67,23 @@ class TrackState(RowArrays):
         return cls(ids, mean, cov, np.ones(n, np.int64), np.ones(n, np.int64),
                    np.zeros(n, np.int64), np.full(n, confirmed), scores, boxes)
 
-    def reported(self, settings: "TrackerSettings"
+    def predict(self, kalman: "KalmanFilter") -> np.ndarray | None:
+        """Kalman-predict every track; their projected covariances (None without tracks)."""
+        if not len(self):
+            return None
+        self.mean, self.cov = kalman.predict(self.mean, self.cov)
+        return kalman.projected_cov(self.mean, self.cov)
+
+    def reported(self, settings: "TrackerSettings", coast: bool = True
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R,) ids, (R, 4) x y w h boxes and (R,) scores of the confirmed tracks matched in
         this frame (their detections' boxes under ``report_box: detection``, else the Kalman
-        means) and of those lost for up to ``coast_frames`` frames and matched at least
-        ``coast_min_hits`` times, at their predictions: the gt goes on through an occlusion,
-        and most people come out of it where predicted."""
-        shown = np.flatnonzero(self.confirmed & ((self.since_update == 0) | (
-            (self.since_update <= settings.coast_frames)
-            & (self.hits >= settings.coast_min_hits))))
+        means) and, if ``coast``, of those lost for up to ``coast_frames`` frames and matched
+        at least ``coast_min_hits`` times, at their predictions: the gt goes on through an
+        occlusion, and most people come out of it where predicted."""
+        coasted = ((self.since_update <= settings.coast_frames)
+                   & (self.hits >= settings.coast_min_hits)) if coast else False
+        shown = np.flatnonzero(self.confirmed & ((self.since_update == 0) | coasted))
         matched = self.since_update[shown] == 0
         boxes = xyah_to_xywh(self.mean[shown])
         if settings.report_box == "detection":
@@ -84,3 +92,37 @@ class TrackState(RowArrays):
         sized = matched | (boxes[:, 2:] >= MIN_COASTED_SIZE).all(axis=1)
         shown, boxes = shown[sized], boxes[sized]
         return self.ids[shown], boxes, self.score[shown]
+
+
+@dataclass
+class CoastingRecord:
+    """How the sequence's coasting has gone so far, to coast only where it pays.
+
+    A confirmed track lost for g <= coast_frames frames and then matched again bridged its
+    g coasted frames (its person was there); one lost for more than coast_frames frames had
+    coast_frames coasted boxes that no match confirmed. The share of bridged frames
+    estimates the coasted boxes' precision, mostly from below: 0.63-0.71 on three synthetic
+    val/ sequences (whose coasted boxes hit the gt 60-84% of the time), 0.15-0.31 on TUD
+    (28-37%), where most people a track loses have left the scene or were never there.
+    """
+
+    bridged: int = 0  # coasted frames that a later match within coast_frames confirmed
+    failed: int = 0  # confirmed tracks lost for more than coast_frames frames
+
+    def matched(self, lost: np.ndarray, settings: "TrackerSettings") -> None:
+        """Confirmed tracks matched after ``lost`` (M,) frames without a match."""
+        self.bridged += int(lost[lost <= settings.coast_frames].sum())
+
+    def missed(self, lost: np.ndarray, settings: "TrackerSettings") -> None:
+        """Confirmed tracks now ``lost`` (M,) frames without a match."""
+        self.failed += int(np.count_nonzero(lost == settings.coast_frames + 1))
+
+    def pays(self, settings: "TrackerSettings") -> bool:
+        """Whether lost tracks are coasted now: :meth:`precision` >= coast_min_precision."""
+        return self.precision(settings.coast_frames) >= settings.coast_min_precision
+
+    def precision(self, coast_frames: int) -> float:
+        """The share of bridged coasted frames, starting from one bridged gap of
+        ``coast_frames`` frames (so a sequence starts by coasting)."""
+        bridged = self.bridged + coast_frames
+        return bridged / max(bridged + coast_frames * self.failed, 1)

@@ -22,7 +22,7 @@ from msdoas.tracking.appearance import make_appearance
 from msdoas.tracking.kalman import KalmanFilter
 from msdoas.tracking.matching import (assign, association_cost, feasible_pairs,
                                       match_by_iou_among, reidentify, settled_pairs)
-from msdoas.tracking.state import TrackState
+from msdoas.tracking.state import CoastingRecord, TrackState
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,7 @@ class TrackerSettings(StageSettings):
     report_box: str = "detection"
     coast_frames: int = 5
     coast_min_hits: int = 0
+    coast_min_precision: float = 0.5
     reid: bool = True
     reid_similarity: float = 0.9
     reid_radius: float = 2.0
@@ -93,6 +94,7 @@ class Tracker:
         self.appearance = appearance
         self.kalman = KalmanFilter()
         self.state = TrackState.empty()
+        self.coasting = CoastingRecord()
         self.next_id = 1
 
     def update(self, boxes: np.ndarray, scores: np.ndarray,
@@ -108,7 +110,7 @@ class Tracker:
         boxes, scores = _check_frame(boxes, scores,
                                      features if self.appearance.uses_features else None)
         # 1. Predict every track; project the detections' features once.
-        projected_cov = self._predict()
+        projected_cov = self.state.predict(self.kalman)
         self.appearance.begin_frame(features)
         high = np.flatnonzero(scores >= s.high_score)
         low = np.flatnonzero((scores >= s.low_score) & (scores < s.high_score))
@@ -145,16 +147,9 @@ class Tracker:
             self._births(left_high, measured, scores, boxes)
         # 7. Age the unmatched tracks; end those lost too long (or tentative and missed).
         self._age_and_prune(np.concatenate([still_left, missed]))
-        # 8. Report the confirmed tracks matched now, and the lost ones coasted (predicted).
-        return self.state.reported(s)
-
-    def _predict(self) -> np.ndarray | None:
-        """Kalman-predict every track; returns their projected covariances (or None)."""
-        if not len(self.state):
-            return None
-        s = self.state
-        s.mean, s.cov = self.kalman.predict(s.mean, s.cov)
-        return self.kalman.projected_cov(s.mean, s.cov)
+        # 8. Report the confirmed tracks matched now, and the lost ones coasted (predicted)
+        #    while this sequence's coasting pays.
+        return self.state.reported(s, self.coasting.pays(s))
 
     def _first_stage_cost(self, feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray
                           ) -> np.ndarray:
@@ -171,6 +166,7 @@ class Tracker:
              projected_cov: np.ndarray, scores: np.ndarray, boxes: np.ndarray) -> None:
         """Kalman-correct tracks ``rows`` with detections ``dets``; remember their looks."""
         state = self.state
+        self.coasting.matched(state.since_update[rows][state.confirmed[rows]], self.settings)
         state.mean[rows], state.cov[rows] = self.kalman.update(
             state.mean[rows], state.cov[rows], measured[dets], projected_cov[rows])
         self.appearance.remember(rows, dets)
@@ -196,6 +192,7 @@ class Tracker:
         state = self.state
         state.since_update[missed] += 1
         state.streak[missed] = 0
+        self.coasting.missed(state.since_update[missed][state.confirmed[missed]], self.settings)
         keep = (state.since_update <= self.settings.max_age) & (
             state.confirmed | (state.since_update == 0))
         if not keep.all():

@@ -290,6 +290,7 @@ properties:
       report_box: {description: "What a matched track reports: its matched detection's box (detection), or the Kalman-corrected box (kalman); default detection.", enum: [detection, kalman]}
       coast_frames: {description: "Frames a lost confirmed track is still reported, at its Kalman prediction (0: only tracks matched in the frame).", type: integer, minimum: 0}
       coast_min_hits: {description: "Matches a lost track must have had over its life to be coasted (0: every confirmed track); default 0.", type: integer, minimum: 0}
+      coast_min_precision: {description: "Coast only while at least this share of the sequence's coasted frames so far were bridged (the track was matched again within coast_frames); 0: always, 0.5: where a coasted box is at least as often right as wrong.", type: number, minimum: 0, maximum: 1}
       reid: {description: "Re-identify lost tracks by appearance alone, outside the Kalman gate (appearance variants); default true.", type: boolean}
       reid_similarity: {description: "Smallest DoAS of a re-identification; default 0.9.", type: number, minimum: 0, maximum: 1}
       reid_radius: {description: "Largest distance of a re-identified detection's centre from a lost track's prediction, in track heights; default 2.", type: number, exclusiveMinimum: 0}
