@@ -109,12 +109,18 @@ class CoastingRecord:
     bridged: int = 0  # coasted frames that a later match within coast_frames confirmed
     failed: int = 0  # confirmed tracks lost for more than coast_frames frames
 
-    def matched(self, lost: np.ndarray, settings: "TrackerSettings") -> None:
-        """Confirmed tracks matched after ``lost`` (M,) frames without a match."""
+    def matched(self, state: TrackState, rows: np.ndarray, settings: "TrackerSettings"
+                ) -> None:
+        """Tracks ``rows`` of ``state`` are matched now (before their ``since_update``
+        is reset): the confirmed ones lost up to ``coast_frames`` frames bridged them."""
+        lost = _confirmed_lost(state, rows)
         self.bridged += int(lost[lost <= settings.coast_frames].sum())
 
-    def missed(self, lost: np.ndarray, settings: "TrackerSettings") -> None:
-        """Confirmed tracks now ``lost`` (M,) frames without a match."""
+    def missed(self, state: TrackState, rows: np.ndarray, settings: "TrackerSettings"
+               ) -> None:
+        """Tracks ``rows`` of ``state`` missed now (``since_update`` already counts it):
+        the confirmed ones just lost longer than ``coast_frames`` failed."""
+        lost = _confirmed_lost(state, rows)
         self.failed += int(np.count_nonzero(lost == settings.coast_frames + 1))
 
     def pays(self, settings: "TrackerSettings") -> bool:
@@ -126,3 +132,8 @@ class CoastingRecord:
         ``coast_frames`` frames (so a sequence starts by coasting)."""
         bridged = self.bridged + coast_frames
         return bridged / max(bridged + coast_frames * self.failed, 1)
+
+
+def _confirmed_lost(state: TrackState, rows: np.ndarray) -> np.ndarray:
+    """Frames without a match of the confirmed tracks among ``rows``."""
+    return state.since_update[rows][state.confirmed[rows]]

@@ -166,7 +166,7 @@ class Tracker:
              projected_cov: np.ndarray, scores: np.ndarray, boxes: np.ndarray) -> None:
         """Kalman-correct tracks ``rows`` with detections ``dets``; remember their looks."""
         state = self.state
-        self.coasting.matched(state.since_update[rows][state.confirmed[rows]], self.settings)
+        self.coasting.matched(state, rows, self.settings)
         state.mean[rows], state.cov[rows] = self.kalman.update(
             state.mean[rows], state.cov[rows], measured[dets], projected_cov[rows])
         self.appearance.remember(rows, dets)
@@ -192,7 +192,7 @@ class Tracker:
         state = self.state
         state.since_update[missed] += 1
         state.streak[missed] = 0
-        self.coasting.missed(state.since_update[missed][state.confirmed[missed]], self.settings)
+        self.coasting.missed(state, missed, self.settings)
         keep = (state.since_update <= self.settings.max_age) & (
             state.confirmed | (state.since_update == 0))
         if not keep.all():
