@@ -120,6 +120,9 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   min_iou: 0.1           # and IoU >= min_iou (plus the Kalman gate)
   iou_threshold: 0.5     # second stage (low-score detections): IoU only
   min_hits: 3            # consecutive matches before a track is reported
+  confirm_first_frame: false  # true: the tracks born on the first frame tracked are reported
+                         # at once (as ByteTrack, BoT-SORT); off until tune is robust to it
+                         # (README: Tracking, step 5)
   tentative_iou: 0.3     # tracks not yet confirmed match the detections the confirmed ones
                          # left, by IoU >= tentative_iou (as BoT-SORT's unconfirmed stage)
   max_age: 30            # frames a lost track is kept
@@ -166,3 +169,5 @@ tuning:                  # snakemake --cores 2 tune: settings tried on the valid
     gating: [true, false]
     reid_similarity: [0.8, 0.9, 0.95]
   rounds: 2
+  min_gain: 0.0          # a changed value is kept only where it raises HOTA by more than this
+                         # (a fraction; 0: any gain, IDF1 breaking exact ties)

@@ -127,7 +127,7 @@ def _tune(config: dict[str, Any], sequences: list[str]) -> dict[str, Any]:
     and the rounds."""
     tuning = config.get("tuning", {})
     return {"sequences": {name: _track(config, name) for name in sequences},
-            **{k: tuning[k] for k in ("grid", "rounds") if k in tuning}}
+            **{k: tuning[k] for k in ("grid", "rounds", "min_gain") if k in tuning}}
 
 
 def _overlay(config: dict[str, Any]) -> int:

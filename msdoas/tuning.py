@@ -5,7 +5,9 @@ would over-trust appearance; the test sequences are never looked at. :func:`tune
 tracks the validation sequences (the synthetic ``val/`` folder: people no model learnt
 from) with one variant, changing one ``tuning.grid`` key at a time from the configured
 settings (coordinate descent, ``tuning.rounds`` passes; a value is kept only where it raises
-HOTA, IDF1 breaking ties) and writes every setting tried with its scores. Every variant gets
+HOTA by more than ``tuning.min_gain``, IDF1 breaking exact ties: a gain a few hundredths of
+a point on three sequences is their noise, and chasing it moves settings that other
+sequences then pay for) and writes every setting tried with its scores. Every variant gets
 the same grid and the same budget, but for the keys it does not read (motion only reads no
 appearance key), so msdoas is not the only one tuned.
 
@@ -45,11 +47,13 @@ SCORES = ("HOTA", "IDF1", "MOTA", "DetA", "AssA", "IDsw")
 @dataclass(frozen=True)
 class TuneSettings(StageSettings):
     """One tune job: each validation sequence's configured track settings (by folder name),
-    the grid of values per tracker key, and the number of coordinate-descent rounds."""
+    the grid of values per tracker key, the number of coordinate-descent rounds and the
+    HOTA gain (a fraction) a changed value must beat to be kept."""
 
     sequences: dict[str, dict[str, Any]] = field(default_factory=dict)
     grid: dict[str, list] = field(default_factory=dict)
     rounds: int = 2
+    min_gain: float = 0.0
 
     def grid_for(self, variant: str) -> dict[str, list]:
         """The grid keys ``variant`` reads (motion: none of :data:`APPEARANCE_KEYS`)."""
@@ -112,12 +116,14 @@ def _score(data: _Validation, variant: str, settings: TuneSettings, trial: dict[
     return {key: float(overall[key]) for key in SCORES}
 
 
-def _better(scores: dict[str, float], best: dict[str, float]) -> bool:
-    return (scores["HOTA"], scores["IDF1"]) > (best["HOTA"], best["IDF1"])
+def _better(scores: dict[str, float], best: dict[str, float], min_gain: float = 0.0) -> bool:
+    """A HOTA more than ``min_gain`` higher, or the same HOTA and a higher IDF1."""
+    gain = scores["HOTA"] - best["HOTA"]
+    return gain > min_gain or (gain == 0 and scores["IDF1"] > best["IDF1"])
 
 
-def _descend(evaluate, start: dict[str, Any], grid: dict[str, list], rounds: int
-             ) -> tuple[list[dict], dict[str, Any]]:
+def _descend(evaluate, start: dict[str, Any], grid: dict[str, list], rounds: int,
+             min_gain: float = 0.0) -> tuple[list[dict], dict[str, Any]]:
     """Coordinate descent from ``start`` over ``grid``; every trial's row, and the best."""
     rows: list[dict] = []
     tried: dict[str, dict] = {}
@@ -144,7 +150,7 @@ def _descend(evaluate, start: dict[str, Any], grid: dict[str, list], rounds: int
         for key, values in grid.items():
             for value in values:
                 row = trial({**best_settings, key: value}, round_, key, value)
-                if _better(row, best):
+                if _better(row, best, min_gain):
                     best, best_settings, changed = row, {**best_settings, key: value}, True
         if not changed:
             break
@@ -179,7 +185,7 @@ def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings
     configured = TrackerSettings.from_config(settings.sequences[data.names[0]])
     start = {key: getattr(configured, key) for key in grid}  # a key left out: its default
     rows, best = _descend(lambda trial: _score(data, variant, settings, trial, head),
-                          start, grid, settings.rounds)
+                          start, grid, settings.rounds, settings.min_gain)
     table = pd.DataFrame(rows)
     table.insert(0, "variant", variant)
     table["IDsw"] = table["IDsw"].astype(np.int64)

@@ -136,7 +136,8 @@ def _walkers(frames: int = 40, miss: bool = True) -> pd.DataFrame:
 @pytest.mark.parametrize("coast_frames", [0, 4])
 def test_motion_tracker_keeps_identities_through_a_short_miss(coast_frames):
     detections = _walkers()
-    settings = TrackerSettings(min_hits=3, max_age=10, coast_frames=coast_frames)
+    settings = TrackerSettings(min_hits=3, max_age=10, coast_frames=coast_frames,
+                               confirm_first_frame=False)
     results = track_detections(Tracker(settings, "motion"), detections, None, 40)
     # Confirmed after min_hits frames, then every detection's box is reported as it is.
     assert results[results["frame"] < 3].empty
@@ -149,6 +150,28 @@ def test_motion_tracker_keeps_identities_through_a_short_miss(coast_frames):
     assert summary["IDsw"] == 0 and summary["FP"] == 0
     assert results["id"].nunique() == 3
     assert summary["FN"] == 3 * 2 + (4 if coast_frames == 0 else 0)
+
+
+def test_tracks_born_on_the_first_frame_are_reported_at_once():
+    """confirm_first_frame: the people of the first frame tracked are reported from it on;
+    one who walks in later still waits min_hits matches, and without the key all wait."""
+    walkers = _walkers(frames=12, miss=False)
+    late = walkers[walkers["id"] == 3].assign(id=4, y=400.0)
+    detections = pd.concat([walkers, late[late["frame"] >= 5]], ignore_index=True)
+
+    def first_reported(confirm_first_frame: bool) -> dict[int, int]:
+        settings = TrackerSettings(min_hits=3, confirm_first_frame=confirm_first_frame)
+        results = track_detections(Tracker(settings, "motion"), detections, None, 12)
+        # each person's first reported frame, by where the track is (rows of y)
+        return results.groupby("y")["frame"].min().to_dict()
+
+    assert first_reported(True) == {120.0: 1, 140.0: 1, 160.0: 1, 400.0: 7}
+    assert first_reported(False) == {120.0: 3, 140.0: 3, 160.0: 3, 400.0: 7}
+    # A first frame without detections: the first births come later and wait min_hits.
+    empty_start = detections.assign(frame=detections["frame"] + 1)
+    settings = TrackerSettings(min_hits=3)
+    results = track_detections(Tracker(settings, "motion"), empty_start, None, 13)
+    assert results["frame"].min() == 4
 
 
 def test_a_lost_track_is_reported_at_its_prediction_for_coast_frames_only():

@@ -44,6 +44,16 @@ def test_a_value_is_kept_only_where_it_raises_hota():
     assert best == {"a": 2, "b": "y"} and len(rows) == 4
 
 
+def test_a_gain_within_min_gain_is_noise_and_moves_nothing():
+    def scores(settings):  # a = 1 is 0.0005 better than a = 0, a = 2 is 0.02 better
+        hota = {0: 0.5, 1: 0.5005, 2: 0.52}[settings["a"]]
+        return {"HOTA": hota, "IDF1": 0.6, "MOTA": 0.0, "DetA": 0.0, "AssA": 0.0, "IDsw": 0}
+
+    assert _descend(scores, {"a": 0}, {"a": [1]}, 2)[1] == {"a": 1}
+    assert _descend(scores, {"a": 0}, {"a": [1]}, 2, min_gain=0.001)[1] == {"a": 0}
+    assert _descend(scores, {"a": 0}, {"a": [1, 2]}, 2, min_gain=0.001)[1] == {"a": 2}
+
+
 def _walk_sequence(root, name: str = "WALK") -> "mot.Sequence":
     """Two people crossing, with gt and det (the det misses one of them for 3 frames)."""
     folder = root / name

@@ -62,7 +62,7 @@ class TrackState(RowArrays):
     @classmethod
     def born(cls, ids: np.ndarray, mean: np.ndarray, cov: np.ndarray, scores: np.ndarray,
              boxes: np.ndarray, confirmed: bool) -> "TrackState":
-        """New tracks after their first match (confirmed at once if ``min_hits <= 1``)."""
+        """New tracks after their first match (``confirmed``: reported from now on)."""
         n = len(ids)
         return cls(ids, mean, cov, np.ones(n, np.int64), np.ones(n, np.int64),
                    np.zeros(n, np.int64), np.full(n, confirmed), scores, boxes)

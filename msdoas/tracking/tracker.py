@@ -37,6 +37,7 @@ class TrackerSettings(StageSettings):
     min_iou: float = 0.1
     iou_threshold: float = 0.5
     min_hits: int = 3
+    confirm_first_frame: bool = False
     tentative_iou: float = 0.3
     max_age: int = 30
     gating: bool = True
@@ -96,6 +97,7 @@ class Tracker:
         self.state = TrackState.empty()
         self.coasting = CoastingRecord()
         self.next_id = 1
+        self.frames_seen = 0
 
     def update(self, boxes: np.ndarray, scores: np.ndarray,
                features: np.ndarray | None = None) -> list[tuple[int, np.ndarray, float]]:
@@ -147,8 +149,8 @@ class Tracker:
             self._births(left_high, measured, scores, boxes)
         # 7. Age the unmatched tracks; end those lost too long (or tentative and missed).
         self._age_and_prune(np.concatenate([still_left, missed]))
-        # 8. Report the confirmed tracks matched now, and the lost ones coasted (predicted)
-        #    while this sequence's coasting pays.
+        # 8. Report the tracks matched now and, while coasting pays, the lost ones coasted.
+        self.frames_seen += 1
         return self.state.reported(s, self.coasting.pays(s))
 
     def _first_stage_cost(self, feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray
@@ -179,12 +181,15 @@ class Tracker:
 
     def _births(self, dets: np.ndarray, measured: np.ndarray, scores: np.ndarray,
                 boxes: np.ndarray) -> None:
-        """New tentative tracks at detections ``dets``."""
+        """New tracks at ``dets``, confirmed at once if ``min_hits <= 1`` or on the first
+        frame under ``confirm_first_frame`` (ByteTrack: nothing explains a detection away)."""
         mean, cov = self.kalman.initiate(measured[dets])
         ids = np.arange(self.next_id, self.next_id + len(dets))
         self.next_id += len(dets)
-        self.state = self.state.extend(TrackState.born(ids, mean, cov, scores[dets], boxes[dets],
-                                                       self.settings.min_hits <= 1))
+        first = self.settings.confirm_first_frame and self.frames_seen == 0
+        confirmed = self.settings.min_hits <= 1 or first
+        self.state = self.state.extend(TrackState.born(ids, mean, cov, scores[dets],
+                                                       boxes[dets], confirmed))
         self.appearance.born(dets)
 
     def _age_and_prune(self, missed: np.ndarray) -> None:

@@ -284,6 +284,7 @@ properties:
       min_iou: {description: Smallest IoU of a first-stage match., type: number, minimum: 0, maximum: 1}
       iou_threshold: {description: Smallest IoU of a second-stage match., type: number, minimum: 0, maximum: 1}
       min_hits: {description: Consecutive matches before a track is reported., type: integer, minimum: 1}
+      confirm_first_frame: {description: "Report the tracks born on the first frame tracked at once, without waiting min_hits matches (as ByteTrack and BoT-SORT); default false.", type: boolean}
       max_age: {description: Frames a lost track is kept., type: integer, minimum: 0}
       tentative_iou: {description: "Smallest IoU of a tentative (not yet confirmed) track's match, among the high-score detections the confirmed tracks left; default 0.3.", type: number, minimum: 0, maximum: 1}
       gating: {description: Kalman chi-square gating of first-stage pairs., type: boolean}
@@ -314,3 +315,4 @@ properties:
         description: "Values to try per association key (any key of tracker.variant_settings), one key at a time from the configured settings."
         type: object
       rounds: {description: "Coordinate-descent passes over the grid (a pass that changes nothing ends it).", type: integer, minimum: 1, maximum: 10}
+      min_gain: {description: "HOTA gain (a fraction: 0.001 is 0.1 points) a changed value must beat on the validation sequences to be kept; smaller gains are their noise. 0: any gain, IDF1 breaking ties.", type: number, minimum: 0, maximum: 0.1}
