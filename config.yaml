@@ -17,7 +17,7 @@ dataset:
 synth:                   # the synthetic MOT17-like default (only when dataset.root is null)
   train_sequences: 7     # SYN-01..SYN-07 in train/
   test_sequences: 7      # SYN-08..SYN-14 in test/ (with gt, unlike MOT17's test split)
-  val_sequences: 3       # SYN-15..SYN-17 in val/: the tracker's validation sequences (people
+  val_sequences: 6       # SYN-15..SYN-20 in val/: the tracker's validation sequences (people
                          # no model learns from), tracked only by the tune target
   frames: [200, 300]     # each sequence draws its length in this range
   people: [14, 22]       # pedestrians in the scene at once, drawn per sequence
@@ -144,14 +144,14 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   variant_settings:      # per-variant values of the keys above: the tune target's winners
                          # (results/tuning/best.yaml, chosen on the val/ sequences from
                          # the values above; README: Tracking)
-    msdoas: {appearance_weight: 0.4, coast_frames: 5, coast_min_hits: 0,
-             coast_min_precision: 0.3, gating: true, max_age: 60, max_cost: 0.8,
-             min_hits: 2, reid_similarity: 0.95, tentative_iou: 0.5}
+    msdoas: {appearance_weight: 0.3, coast_frames: 5, coast_min_hits: 0,
+             coast_min_precision: 0.3, gating: true, max_age: 60, max_cost: 0.7,
+             min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
     ssdoas: {appearance_weight: 0.3, coast_frames: 5, coast_min_hits: 0,
              coast_min_precision: 0.3, gating: true, max_age: 60, max_cost: 0.7,
-             min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.3}
+             min_hits: 2, reid_similarity: 0.95, tentative_iou: 0.3}
     motion: {coast_frames: 5, coast_min_hits: 0, coast_min_precision: 0.3, gating: false,
-             max_age: 60, max_cost: 0.7, min_hits: 2, tentative_iou: 0.3}
+             max_age: 60, max_cost: 0.7, min_hits: 2, tentative_iou: 0.5}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
 

@@ -24,8 +24,9 @@ def test_the_synthetic_default_tracks_its_test_folder_and_tunes_on_val(config):
     assert all(ref.frames is None for ref in tracked)
     learning = pipeline.learning_sequences(config)
     assert {ref.split for ref in learning} == {"train", "test"}  # identities, not frames
+    count = config["synth"]["val_sequences"]
     assert [ref.base for ref in pipeline.validation_sequences(config)][::3] == [
-        "SYN-15", "SYN-16", "SYN-17"]
+        f"SYN-{15 + k}" for k in range(count)]  # numbered after test/
 
 
 @pytest.fixture()

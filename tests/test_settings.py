@@ -92,7 +92,8 @@ def test_plain_value_stages(config, stage):
 def test_tune_settings_are_the_validation_sequences_track_settings(config):
     from msdoas.pipeline import validation_sequences
     names = [ref.name for ref in validation_sequences(config)]
-    assert names == [f"SYN-{b}-{d}" for b in (15, 16, 17) for d in ("DPM", "FRCNN", "SDP")]
+    bases = range(15, 15 + config["synth"]["val_sequences"])
+    assert names == [f"SYN-{b}-{d}" for b in bases for d in ("DPM", "FRCNN", "SDP")]
     tune = TuneSettings.from_config(stage_settings(config, "tune", sequences=names))
     assert list(tune.sequences) == names
     assert tune.sequences["SYN-15-DPM"] == stage_settings(config, "track",

@@ -17,7 +17,7 @@ from msdoas.head import HeadArch, MSDoASHead
 from msdoas.tracking import VARIANTS, make_appearance
 from msdoas.tracking.appearance import MotionOnly, MultiShot, SingleShot
 from msdoas.tracking.head_inference import HeadInference
-from msdoas.tracking.kalman import KalmanFilter
+from msdoas.tracking.kalman import CHI2_95_4DOF, KalmanFilter
 from msdoas.tracking.matching import assign, association_cost, settled_pairs
 from msdoas.tracking.run import track_detections
 from msdoas.tracking.tracker import Tracker, TrackerSettings
@@ -33,6 +33,24 @@ def test_kalman_follows_constant_velocity():
     predicted, _ = kf.predict(mean, cov)
     np.testing.assert_allclose(predicted[:2], box[:2] + [3.0 * 15, -15.0], atol=0.5)
     np.testing.assert_allclose(predicted[4:6], [3.0, -1.0], atol=0.1)
+
+
+def test_a_track_born_on_a_wrong_aspect_takes_its_persons_aspect_and_keeps_it_in_the_gate():
+    """A track born on a merged box (aspect 0.65) whose person measures 0.32 from then on:
+    its aspect moves more than halfway to the person's within three boxes (the first box
+    weighs as one measurement), and every box stays inside the gate."""
+    kf = KalmanFilter()
+    person = np.array([300.0, 200.0, 0.32, 270.0])
+    mean, cov = kf.initiate(np.array([300.0, 200.0, 0.65, 270.0]))
+    for step in range(6):
+        mean, cov = kf.predict(mean, cov)
+        projected = kf.projected_cov(mean[None], cov[None])
+        distance = kf.gating_pairs(mean[None], projected, person[None], np.array([0]),
+                                   np.array([0]))[0]
+        assert distance <= CHI2_95_4DOF, (step, distance)
+        mean, cov = kf.update(mean, cov, person)
+        if step >= 2:
+            assert mean[2] < (0.65 + 0.32) / 2, (step, mean[2])
 
 
 def test_gating_distances_match_the_textbook_mahalanobis_distance():

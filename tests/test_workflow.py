@@ -42,8 +42,8 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
 
 def test_tune_tracks_only_the_validation_sequences(tmp_path):
     counts = job_counts(snakemake(tmp_path, "-n", "tune").stdout)
-    assert counts["synth_sequence"] == 17  # the 14 the heads learn from, and val/'s 3
-    assert counts["embed_detections"] == 3  # SYN-15..17 only: nothing of test/
+    assert counts["synth_sequence"] == 20  # the 14 the heads learn from, and val/'s 6
+    assert counts["embed_detections"] == 6  # SYN-15..20 only: nothing of test/
     assert counts["tune_tracker"] == 3 and counts["tuning_table"] == 1
     assert "track" not in counts and "mot_metrics" not in counts
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 CHI2_95_4DOF = 9.4877
+#: standard deviation of a measured box's aspect ratio w / h (DeepSORT's)
+STD_ASPECT_MEASUREMENT = 1e-1
 DIAGONAL_8, DIAGONAL_4 = np.arange(8), np.arange(4)  # covariance diagonal indices
 
 
@@ -28,11 +30,17 @@ class KalmanFilter:
         p, v = self.std_position, self.std_velocity
         # Noise standard deviations as scale * h + floor, per state (or box) entry: one
         # product and one sum for all tracks, the same values as entry by entry.
+        # A new track's aspect is as uncertain as the one box it comes from, not 10x less
+        # (DeepSORT's 1e-2): a track born on a merged or cut-off box then takes its
+        # person's aspect from the next boxes instead of keeping the wrong one for tens of
+        # frames, where its gate rejects the person's own detections (val/: fewer IDsw
+        # for every variant; README, Tracking).
+        a = STD_ASPECT_MEASUREMENT
         self.initial_noise = (np.array([2 * p, 2 * p, 0, 2 * p, 10 * v, 10 * v, 0, 10 * v]),
-                              np.array([0, 0, 1e-2, 0, 0, 0, 1e-5, 0]))
+                              np.array([0, 0, a, 0, 0, 0, 1e-5, 0]))
         self.process_noise = (np.array([p, p, 0, p, v, v, 0, v]),
                               np.array([0, 0, 1e-2, 0, 0, 0, 1e-5, 0]))
-        self.measurement_noise = (np.array([p, p, 0, p]), np.array([0, 0, 1e-1, 0]))
+        self.measurement_noise = (np.array([p, p, 0, p]), np.array([0, 0, a, 0]))
 
     @staticmethod
     def _variance(h: np.ndarray, noise: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

@@ -97,7 +97,7 @@ class Tracker:
         self.state = TrackState.empty()
         self.coasting = CoastingRecord()
         self.next_id = 1
-        self.frames_seen = 0
+        self.on_first_frame = True  # births now may be confirmed at once (ByteTrack)
 
     def update(self, boxes: np.ndarray, scores: np.ndarray,
                features: np.ndarray | None = None) -> list[tuple[int, np.ndarray, float]]:
@@ -150,7 +150,7 @@ class Tracker:
         # 7. Age the unmatched tracks; end those lost too long (or tentative and missed).
         self._age_and_prune(np.concatenate([still_left, missed]))
         # 8. Report the tracks matched now and, while coasting pays, the lost ones coasted.
-        self.frames_seen += 1
+        self.on_first_frame = False
         return self.state.reported(s, self.coasting.pays(s))
 
     def _first_stage_cost(self, feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray
@@ -186,7 +186,7 @@ class Tracker:
         mean, cov = self.kalman.initiate(measured[dets])
         ids = np.arange(self.next_id, self.next_id + len(dets))
         self.next_id += len(dets)
-        first = self.settings.confirm_first_frame and self.frames_seen == 0
+        first = self.settings.confirm_first_frame and self.on_first_frame
         confirmed = self.settings.min_hits <= 1 or first
         self.state = self.state.extend(TrackState.born(ids, mean, cov, scores[dets],
                                                        boxes[dets], confirmed))

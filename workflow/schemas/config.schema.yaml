@@ -48,7 +48,7 @@ properties:
     properties:
       train_sequences: {description: Sequences in train/., type: integer, minimum: 1, maximum: 99}
       test_sequences: {description: Sequences in test/., type: integer, minimum: 0, maximum: 99}
-      val_sequences: {description: "Sequences in val/, numbered after test/: people no model learns from, tracked only to choose the tracker's settings (the tune target); default 3.", type: integer, minimum: 0, maximum: 99}
+      val_sequences: {description: "Sequences in val/, numbered after test/: people no model learns from, tracked only to choose the tracker's settings (the tune target); config.yaml has 6.", type: integer, minimum: 0, maximum: 99}
       frames:
         description: "[min, max] frames per sequence (each sequence draws its length)."
         type: array
