@@ -155,6 +155,14 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
 
+interpolation:           # offline variants (optional section): an online variant's track files
+                         # with their short gaps filled, as ByteTrack's and BoT-SORT's offline
+                         # numbers (results/tracking/<variant>-interpolated/, scored beside the
+                         # online variants; it needs the future, so it is never the online result)
+  variants: [msdoas]     # online variants to interpolate, where tracker.variants has them; []: none
+  max_gap: 30            # gaps of up to this many missing frames filled linearly (ByteTrack: 20;
+                         # 30 chosen on val/ among 5-50: README, Tracking)
+
 tuning:                  # snakemake --cores 2 tune: settings tried on the validation
                          # sequences (synth val/), one key at a time (results/tuning/)
   grid:

@@ -565,6 +565,7 @@ def ours_speed(logs: Path, variant: str, sequences: list) -> float | None:
 def score_all(args: argparse.Namespace) -> tuple[list[dict], list]:
     """One row per tracker: our variants (every folder under --ours with results for all
     scored sequences) and the peers asked for, sorted by HOTA."""
+    from msdoas.tracking.interpolation import INTERPOLATED_SUFFIX
     sequences, gts = load_sequences(args.sequence_dirs)
     speed_path = args.out / "results" / "speed.json"
     speed = json.loads(speed_path.read_text())["peers"] if speed_path.is_file() else {}
@@ -574,7 +575,9 @@ def score_all(args: argparse.Namespace) -> tuple[list[dict], list]:
     for folder in variants:
         scored = overall(folder, sequences, gts)
         if scored is not None:
-            rows.append(dict(tracker=f"{folder.name} (ours)", key=folder.name, kind=OURS,
+            offline = ", offline" if folder.name.endswith(INTERPOLATED_SUFFIX) else ""
+            rows.append(dict(tracker=f"{folder.name} (ours{offline})", key=folder.name,
+                             kind=OURS,
                              **scored, frames_per_s=ours_speed(logs, folder.name, sequences)))
     for name in args.peers:
         scored = overall(args.out / "results" / name, sequences, gts)

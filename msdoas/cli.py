@@ -165,6 +165,11 @@ def cmd_track(args: argparse.Namespace) -> None:
                    args.frame_range)
 
 
+def cmd_interpolate(args: argparse.Namespace) -> None:
+    from msdoas.tracking.interpolation import InterpolationSettings, interpolate_job
+    interpolate_job(args.results, args.out, _settings(args, InterpolationSettings))
+
+
 def cmd_tune(args: argparse.Namespace) -> None:
     import torch
 
@@ -383,6 +388,8 @@ def _tracking_commands() -> list[Command]:
                     _paths("--sequence-dirs"), FRAME_RANGES,
                     (("--benchmark",), {"required": True}),
                     _path("--out"))),
+        Command("interpolate", "fill a track file's short gaps (the offline variant)",
+                cmd_interpolate, (_path("--results"), _path("--out"), SETTINGS, CONFIG)),
         Command("submission", "pack results files as a MOTChallenge submission zip",
                 cmd_submission, (_paths("--results", "one file per sequence folder"),
                                   _path("--out"))),

@@ -130,6 +130,12 @@ def _tune(config: dict[str, Any], sequences: list[str]) -> dict[str, Any]:
             **{k: tuning[k] for k in ("grid", "rounds", "min_gain") if k in tuning}}
 
 
+def _interpolate(config: dict[str, Any]) -> dict[str, Any]:
+    """One interpolate job: ``max_gap`` where the config sets it (else its dataclass
+    default); which variants are interpolated is the workflow's business."""
+    return {k: v for k, v in config.get("interpolation", {}).items() if k != "variants"}
+
+
 def _overlay(config: dict[str, Any]) -> int:
     return config["tracker"]["overlay_frames"]
 
@@ -138,7 +144,7 @@ STAGES: dict[str, Callable[..., Any]] = {
     "preview": _preview, "crops": _crops, "split": _split,
     "train-embedding": _train_embedding, "embed": _embed, "embed-detections": _embed,
     "tracklets": _tracklets, "tracklet-summary": _tracklets, "train-head": _train_head,
-    "track": _track, "tune": _tune, "overlay": _overlay,
+    "track": _track, "tune": _tune, "interpolate": _interpolate, "overlay": _overlay,
 }
 
 

@@ -18,6 +18,7 @@ from msdoas.head import HeadSettings
 from msdoas.settings import HEAD_SEED_STRIDE, STAGES, head_seed, settings_json, stage_settings
 from msdoas.splits import SplitSettings
 from msdoas.tracking import VARIANTS
+from msdoas.tracking.interpolation import InterpolationSettings
 from msdoas.tracking.tracker import TrackerSettings
 from msdoas.tracklets import TrackletSettings
 from msdoas.tuning import TuneSettings
@@ -34,6 +35,7 @@ TYPED = {
     "train-head": (HeadSettings, {"train_set": "TR1"}),
     "tune": (TuneSettings, {"sequences": ["SYN-15-DPM", "SYN-15-FRCNN"]}),
     "track": (TrackerSettings, {"sequence": "SYN-08-FRCNN"}),
+    "interpolate": (InterpolationSettings, {}),
 }
 UNTYPED = {"preview": ("preview", "frames"), "overlay": ("tracker", "overlay_frames")}
 

@@ -34,8 +34,8 @@ def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
                       "train_embedding": 1, "embed_features": 14, "tracklets": 15,
                       "tracklet_summary": 1, "train_head": 5, "train_reference_head": 2,
                       "evaluate_head": 7, "evaluate_single_shot": 1, "tables": 1,
-                      "roc_figures": 1, "embed_detections": 7, "track": 63, "mot_metrics": 3,
-                      "mot_comparison": 1, "trackeval_export": 1,
+                      "roc_figures": 1, "embed_detections": 7, "track": 63, "interpolate": 21,
+                      "mot_metrics": 4, "mot_comparison": 1, "trackeval_export": 1,
                       "tracking_overlay": 1, "benchmark_table": 1,
                       "all": 1}, out.stdout[-2000:]
 
@@ -106,8 +106,11 @@ TRACKING_JOBS = {"mot_comparison": 1, "trackeval_export": 1, "tracking_overlay":
 HEAD_JOBS = {"train_head": 5, "train_reference_head": 2, "evaluate_head": 7, "tables": 1,
              "roc_figures": 1}
 TRACKLET_JOBS = {"tracklets": 15, "tracklet_summary": 1}
+#: the msdoas variant's track jobs and what reads them: its offline variant (config.yaml's
+#: interpolation.variants) and both metric tables
+MSDOAS_JOBS = {"track": 3, "interpolate": 3, "mot_metrics": 2}
 #: what the tracklet sets, or anything upstream of the heads, reruns from the heads on
-FROM_HEADS_JOBS = {**HEAD_JOBS, "track": 3, "mot_metrics": 1, **TRACKING_JOBS}
+FROM_HEADS_JOBS = {**HEAD_JOBS, **MSDOAS_JOBS, **TRACKING_JOBS}
 
 
 def test_the_small_run_writes_every_artifact_and_then_has_nothing_to_do(small_run):
@@ -129,7 +132,9 @@ def test_the_small_run_writes_every_artifact_and_then_has_nothing_to_do(small_ru
     assert list(roc.columns) == ["threshold", "tp", "fp", "tn", "fn", "tpr", "fpr", "ppv",
                                  "f1", "accuracy", "grid", "auc"]
     comparison = pd.read_csv(tmp_path / "results" / "tables" / "mot_comparison.csv")
-    assert comparison["tracker"].tolist() == ["msdoas", "ssdoas", "motion"]
+    # config.yaml's offline variant (the small config adds to it: Snakemake merges them)
+    assert comparison["tracker"].tolist() == ["msdoas", "ssdoas", "motion",
+                                              "msdoas-interpolated"]
     for name in ("roc_TR1.png", "roc_TS5.png", "tracking_SYN-03-FRCNN.mp4"):
         assert (tmp_path / "results" / "figures" / name).stat().st_size > 1000
     # Nothing to do on a second run.
@@ -143,7 +148,7 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     # A preview setting reruns only the preview; a rendering setting reruns generation.
     def dry_run_with(section: str, key: str, value: object) -> dict[str, int]:
         edited_config = yaml.safe_load(SMALL_CONFIG.read_text())
-        edited_config[section][key] = value
+        edited_config.setdefault(section, {})[key] = value
         edited = tmp_path / "edited.yaml"
         edited.write_text(yaml.safe_dump(edited_config))
         return job_counts(snakemake(tmp_path, "-n", "all", "--configfile", str(edited)).stdout)
@@ -152,16 +157,17 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     # Crops feed everything learnt, and the appearance trackers, not the motion tracker.
     from_crops = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
                   **tracklets, **heads, "evaluate_single_shot": 1, "embed_detections": 1,
-                  "track": 6, "mot_metrics": 2, **tracking}
+                  "track": 6, "interpolate": 3, "mot_metrics": 3, **tracking}
     assert dry_run_with("preview", "frames", 3) == {"preview": 1, "benchmark_table": 1,
                                                     "all": 1}
     assert dry_run_with("synth", "noise_sigma", 2.0) == {
-        **from_crops, "synth_sequence": 3, "preview": 1, "track": 9, "mot_metrics": 3}
+        **from_crops, "synth_sequence": 3, "preview": 1, "track": 9, "mot_metrics": 4}
     assert dry_run_with("crops", "min_visibility", 0.5) == from_crops
     # A new embedding reruns features, heads, evaluations and the appearance trackers, but
     # not the tracklet sets (they index crops) nor the motion-only tracker.
     from_embedding = {"embed_features": 3, **heads, "evaluate_single_shot": 1,
-                      "embed_detections": 1, "track": 6, "mot_metrics": 2, **tracking}
+                      "embed_detections": 1, "track": 6, "interpolate": 3, "mot_metrics": 3,
+                      **tracking}
     assert dry_run_with("embedding", "epochs", 2) == {"train_embedding": 1, **from_embedding}
     # An inference-only setting rebuilds the crop and detection features (and what learns
     # from them) but not the model.
@@ -185,16 +191,16 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
         **one_head, "train_reference_head": 1, "evaluate_head": 2}
     # TR5's epochs are not the literal head's (it trains on TR5 for ablation_epochs).
     assert dry_run_with("head", "per_set", {"TR5": {"epochs": 2}}) == {
-        **one_head, "track": 3, "mot_metrics": 1, **tracking}
+        **one_head, **MSDOAS_JOBS, **tracking}
     assert dry_run_with("head", "per_set", {"TR5": {"lr": 0.1}}) == {
-        **one_head, "train_reference_head": 1, "evaluate_head": 2, "track": 3,
-        "mot_metrics": 1, **tracking}
+        **one_head, "train_reference_head": 1, "evaluate_head": 2, **MSDOAS_JOBS,
+        **tracking}
     assert dry_run_with("evaluation", "ablation_epochs", 2) == {
         "train_reference_head": 1, "evaluate_head": 1, **after_tables}
     # A tracker setting reruns only tracking and its metrics; a variant's own setting
     # only that variant's track jobs.
-    assert dry_run_with("tracker", "min_iou", 0.2) == {"track": 9, "mot_metrics": 3,
-                                                       **tracking}
+    assert dry_run_with("tracker", "min_iou", 0.2) == {"track": 9, "interpolate": 3,
+                                                       "mot_metrics": 4, **tracking}
     assert dry_run_with("tracker", "variant_settings", {"motion": {"max_cost": 0.8}}) == {
         "track": 3, "mot_metrics": 1, "mot_comparison": 1, "trackeval_export": 1,
         "benchmark_table": 1, "all": 1}  # the overlay shows msdoas: not rerun
@@ -206,12 +212,20 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     # features, three variants) and reruns the metric tables, nothing else.
     if (REAL_DATA / "TUD-Campus" / "seqinfo.ini").is_file():
         assert dry_run_with("tracker", "real_sequences", [str(REAL_DATA / "TUD-Campus")]) == {
-            "embed_detections": 1, "track": 3, "mot_metrics": 3, "mot_comparison": 1,
-            "trackeval_export": 1, "benchmark_table": 1, "all": 1}
+            "embed_detections": 1, "track": 3, "interpolate": 1, "mot_metrics": 4,
+            "mot_comparison": 1, "trackeval_export": 1, "benchmark_table": 1, "all": 1}
+    # The offline variant's gap reruns its interpolate jobs (from the online track files as
+    # they are) and its metrics, no track job; a variant added to it adds its own.
+    assert dry_run_with("interpolation", "max_gap", 5) == {
+        "interpolate": 3, "mot_metrics": 1, "mot_comparison": 1, "trackeval_export": 1,
+        "benchmark_table": 1, "all": 1}
+    assert dry_run_with("interpolation", "variants", ["msdoas", "motion"]) == {
+        "interpolate": 3, "mot_metrics": 1, "mot_comparison": 1, "trackeval_export": 1,
+        "benchmark_table": 1, "all": 1}
     # A detector's score thresholds rerun only that detector's copies (three variants).
     scores = yaml.safe_load(SMALL_CONFIG.read_text())["tracker"]["detector_scores"]
     assert dry_run_with("tracker", "detector_scores", {**scores, "DPM": [-0.5, 0.3]}) == {
-        "track": 3, "mot_metrics": 3, "mot_comparison": 1, "trackeval_export": 1,
+        "track": 3, "interpolate": 1, "mot_metrics": 4, "mot_comparison": 1, "trackeval_export": 1,
         "benchmark_table": 1, "all": 1}
 
 
@@ -236,12 +250,12 @@ def test_code_edits_rerun_what_runs_the_edited_module(small_run):
 
     assert dry_run_with_edited("tracking/tracker", "\n# a comment\n") == {}
     assert dry_run_with_edited("tracking/tracker", "\nEDITED = True\n") == {
-        "track": 9, "mot_metrics": 3, **tracking}
+        "track": 9, "interpolate": 3, "mot_metrics": 4, **tracking}
     # boxes.py (IoU) is read by the tracker and the metrics; metrics.py by the metrics only.
     assert dry_run_with_edited("boxes", "\nEDITED = True\n") == {
-        "track": 9, "mot_metrics": 3, **tracking}
+        "track": 9, "interpolate": 3, "mot_metrics": 4, **tracking}
     assert dry_run_with_edited("metrics", "\nEDITED = True\n") == {
-        "mot_metrics": 3, "mot_comparison": 1, "trackeval_export": 1, "benchmark_table": 1,
+        "mot_metrics": 4, "mot_comparison": 1, "trackeval_export": 1, "benchmark_table": 1,
         "all": 1}
     # tracklets.py: the sets, the heads that learn from them and their evaluations; the
     # trackers only through the retrained head.
@@ -276,7 +290,8 @@ def test_tune_runs_on_the_small_run_and_its_winners_paste_into_the_config(small_
     # The winners change track jobs (those whose variant's settings changed) and what reads
     # them, never the search (tune starts from the shared settings) nor anything learnt.
     assert "tune_tracker" not in rerun
-    assert set(rerun) <= {"track", "mot_metrics", "mot_comparison", "trackeval_export",
+    assert set(rerun) <= {"track", "interpolate", "mot_metrics", "mot_comparison",
+                          "trackeval_export",
                           "tracking_overlay", "benchmark_table", "all"}
     log = (tmp_path / "results" / "logs" / "tuning" / "msdoas.log").read_text()
     assert "trial 0 (the configured settings)" in log
@@ -348,7 +363,8 @@ def test_a_downloaded_layout_with_test_sequences_without_gt_runs(tmp_path, real_
     # halves and MOT17-02 are tracked, three variants each.
     assert counts["preview"] == 3 and counts["track"] == 9
     assert "results/crops/MOT17-02.parquet" not in out.stdout
-    assert counts["submission"] == 3  # one zip per variant, of the sequences without gt
+    # one zip per variant (the offline one too), of the sequences without gt
+    assert counts["submission"] == 4
     preview = "results/preview/MOT17-02-FRCNN.jpg"
     snakemake(tmp_path, preview, "--configfile", str(config))
     assert (tmp_path / preview).stat().st_size > 10_000

@@ -1,12 +1,14 @@
 # Stage 7, tracking: the detections' features (one job per sequence for all its detector
 # copies), the online tracker (variants msdoas, ssdoas, motion) on every tracked sequence
-# and detector copy, the MOTChallenge metrics per variant, their comparison, and an overlay
-# video of one tracked sequence.
+# and detector copy, the offline variants (interpolation.variants: their gaps filled), the
+# MOTChallenge metrics per variant, their comparison, and an overlay video of one tracked
+# sequence.
 
 import re
 import shlex
 
 from msdoas.mot import preferred_detector
+from msdoas.tracking.interpolation import INTERPOLATED_SUFFIX
 
 TRACKED = {ref.name: ref for ref in pipeline.tracked_sequences(config)}
 TRACKED_BY_BASE = pipeline.group_by_base(TRACKED.values())
@@ -14,15 +16,21 @@ TRACKED_BY_BASE = pipeline.group_by_base(TRACKED.values())
 # (By name: the half protocol tracks and tunes on parts of the same folders.)
 EMBEDDED_BY_BASE = pipeline.group_by_base(
     {ref.name: ref for ref in [*VALIDATION_SEQUENCES, *TRACKED.values()]}.values())
-VARIANTS = config["tracker"]["variants"]
+VARIANTS = config["tracker"]["variants"]  # online: the tracker's own output
+# offline: an online variant's output with its short gaps filled (rule interpolate), for
+# the variants of interpolation.variants that are tracked
+INTERPOLATED = [f"{v}{INTERPOLATED_SUFFIX}"
+                for v in config.get("interpolation", {}).get("variants", []) if v in VARIANTS]
+REPORTED_VARIANTS = VARIANTS + INTERPOLATED  # scored, exported and submitted
 TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
 OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
 OVERLAY_SEQUENCE = next((n for n, r in TRACKED.items() if r.detector == OVERLAY_DETECTOR), None)
-MOT_TABLES = expand("results/tables/mot_{variant}.csv", variant=VARIANTS)
+MOT_TABLES = expand("results/tables/mot_{variant}.csv", variant=REPORTED_VARIANTS)
 # A MOTChallenge submission of every tracked test-folder sequence without gt (each detector
 # copy), per variant: results/submission/<variant>.zip.
 SUBMITTED = [name for name, ref in TRACKED.items() if ref.split == "test" and not ref.has_gt]
-SUBMISSIONS = expand("results/submission/{variant}.zip", variant=VARIANTS) if SUBMITTED else []
+SUBMISSIONS = (expand("results/submission/{variant}.zip", variant=REPORTED_VARIANTS)
+               if SUBMITTED else [])
 TRACKING_TARGETS = []
 if TRACKED:
     TRACKING_TARGETS = ["results/tables/mot_comparison.csv", "results/trackeval",
@@ -30,7 +38,7 @@ if TRACKED:
 
 
 wildcard_constraints:
-    variant="|".join(VARIANTS),
+    variant="|".join(VARIANTS),  # online; the rules that take offline ones too say so
     tracked_base="|".join(re.escape(b) for b in EMBEDDED_BY_BASE) or "^$",
 
 
@@ -112,8 +120,33 @@ rule track:
         " --out {output:q} 2> {log:q}"
 
 
+rule interpolate:
+    """An online variant's track file with its gaps of up to interpolation.max_gap frames
+    filled (the offline variant <variant>-interpolated; README: Tracking)."""
+    input:
+        "results/tracking/{variant}/{seq}.txt",
+    output:
+        f"results/tracking/{{variant}}{INTERPOLATED_SUFFIX}/{{seq}}.txt",
+    params:
+        code=code_version("interpolate"),
+        settings=settings_json(config, "interpolate"),
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
+    benchmark:
+        f"results/benchmarks/interpolate/{{variant}}{INTERPOLATED_SUFFIX}/{{seq}}.tsv"
+    log:
+        f"results/logs/tracking/{{variant}}{INTERPOLATED_SUFFIX}/{{seq}}.log",
+    shell:
+        "python -m msdoas interpolate --results {input:q} --settings {params.settings:q}"
+        " --out {output:q} 2> {log:q}"
+
+
 rule mot_metrics:
-    """Table 4 of the paper for one variant: per sequence and global."""
+    """Table 4 of the paper for one variant (online or offline): per sequence and global."""
+    wildcard_constraints:
+        variant="|".join(re.escape(v) for v in REPORTED_VARIANTS),
     input:
         results=lambda w: [f"results/tracking/{w.variant}/{name}.txt" for name in TRACKED],
         gt=[ref.gt for ref in TRACKED.values() if os.path.exists(ref.gt) or SYNTHETIC],
@@ -144,13 +177,14 @@ rule trackeval_export:
     """The tracked sequences' gt and every variant's results in TrackEval's layout, to
     rerun TrackEval's own script on them (README: Tracking)."""
     input:
-        results=[f"results/tracking/{v}/{name}.txt" for v in VARIANTS for name in TRACKED],
+        results=[f"results/tracking/{v}/{name}.txt" for v in REPORTED_VARIANTS
+                 for name in TRACKED],
         gt=[ref.gt for ref in TRACKED.values() if os.path.exists(ref.gt) or SYNTHETIC],
     output:
         directory("results/trackeval"),
     params:
         code=code_version("trackeval-export"),
-        variants=VARIANTS,
+        variants=REPORTED_VARIANTS,
         dirs=[ref.path for ref in TRACKED.values()],
         frames=[ref.frame_range for ref in TRACKED.values()],
         benchmark=pipeline.benchmark_name(config),
@@ -170,6 +204,8 @@ rule trackeval_export:
 
 
 rule submission:
+    wildcard_constraints:
+        variant="|".join(re.escape(v) for v in REPORTED_VARIANTS),
     input:
         lambda w: [f"results/tracking/{w.variant}/{name}.txt" for name in SUBMITTED],
     output:

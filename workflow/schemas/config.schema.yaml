@@ -306,6 +306,17 @@ properties:
           motion: {description: "The motion variant's own values."}
       bf16: {description: "The MS-DoAS head's LSTM over all tracks in bf16: auto (where the CPU has it natively), true, false.", enum: [auto, true, false]}
       overlay_frames: {description: Frames of the overlay video., type: integer, minimum: 1}
+  interpolation:
+    description: "Offline variants: an online variant's track files with their short gaps filled (ByteTrack's and BoT-SORT's post-process), written as results/tracking/<variant>-interpolated/ and scored beside the online variants. Optional: without it, none."
+    type: object
+    additionalProperties: false
+    properties:
+      variants:
+        description: "Online variants to interpolate, those of them in tracker.variants (so tracking only motion, say, needs no edit here); [] for none."
+        type: array
+        uniqueItems: true
+        items: {enum: [msdoas, ssdoas, motion]}
+      max_gap: {description: "A track's gaps of up to this many missing frames are filled with boxes linear between the two ends (ByteTrack: 20); 0 fills none.", type: integer, minimum: 0, maximum: 10000}
   tuning:
     description: "The tune target: tracker settings tried on the validation sequences (results/tuning/)."
     type: object
