@@ -66,10 +66,10 @@ def interpolate_gaps(results: pd.DataFrame, max_gap: int) -> pd.DataFrame:
     return combined.sort_values(["frame", "id"], kind="stable").reset_index(drop=True)
 
 
-def interpolate_job(results: Path, out: Path, settings: InterpolationSettings,
-                    seq_length: int | None = None) -> pd.DataFrame:
+def interpolate_job(results: Path, out: Path, settings: InterpolationSettings
+                    ) -> pd.DataFrame:
     """Stage interpolate: one sequence's track file with its gaps filled (module doc)."""
-    table = mot.read_results(results, seq_length)
+    table = mot.read_results(results)
     filled = interpolate_gaps(table, settings.max_gap)
     mot.write_results(out, filled)
     log.info("%s: %d boxes, %d filled in gaps of up to %d frames", results, len(filled),

@@ -22,6 +22,7 @@ VARIANTS = config["tracker"]["variants"]  # online: the tracker's own output
 INTERPOLATED = [f"{v}{INTERPOLATED_SUFFIX}"
                 for v in config.get("interpolation", {}).get("variants", []) if v in VARIANTS]
 REPORTED_VARIANTS = VARIANTS + INTERPOLATED  # scored, exported and submitted
+REPORTED_PATTERN = "|".join(re.escape(v) for v in REPORTED_VARIANTS)  # their {variant}
 TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
 OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
 OVERLAY_SEQUENCE = next((n for n, r in TRACKED.items() if r.detector == OVERLAY_DETECTOR), None)
@@ -146,7 +147,7 @@ rule interpolate:
 rule mot_metrics:
     """Table 4 of the paper for one variant (online or offline): per sequence and global."""
     wildcard_constraints:
-        variant="|".join(re.escape(v) for v in REPORTED_VARIANTS),
+        variant=REPORTED_PATTERN,
     input:
         results=lambda w: [f"results/tracking/{w.variant}/{name}.txt" for name in TRACKED],
         gt=[ref.gt for ref in TRACKED.values() if os.path.exists(ref.gt) or SYNTHETIC],
@@ -205,7 +206,7 @@ rule trackeval_export:
 
 rule submission:
     wildcard_constraints:
-        variant="|".join(re.escape(v) for v in REPORTED_VARIANTS),
+        variant=REPORTED_PATTERN,
     input:
         lambda w: [f"results/tracking/{w.variant}/{name}.txt" for name in SUBMITTED],
     output:
