@@ -2,10 +2,10 @@
 # stage rules (workflow/rules/*.smk) and the final target. All logic lives in msdoas/.
 import os
 
-from msdoas.config import validate_config
+from msdoas.config import DEFAULT_CONFIG, validate_config
 
-configfile: os.path.join(workflow.basedir, "config.yaml")
-validate_config(config)
+configfile: DEFAULT_CONFIG
+validate_config(config, base=DEFAULT_CONFIG)  # a changed shared tracker value acts everywhere
 
 report: "workflow/report/workflow.rst"
 
@@ -18,6 +18,7 @@ include: "workflow/rules/tracklets.smk"
 include: "workflow/rules/heads.smk"
 include: "workflow/rules/evaluation.smk"
 include: "workflow/rules/tracking.smk"
+include: "workflow/rules/scoring.smk"
 include: "workflow/rules/tuning.smk"
 include: "workflow/rules/benchmarks.smk"
 

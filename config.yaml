@@ -99,7 +99,7 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
 evaluation:
   ablation_train_set: TR5   # the literal concat head is trained on this set
   ablation_epochs: 4        # ... for this many epochs (its separable layer stays at chance
-                            # however long it trains: 51-54% on VAL5 over 12 epochs)
+                            # however long it trains: docs/experiments.md)
   baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
   spread_seeds: [1, 2, 3]   # head.seed runs of `snakemake --cores 2 seed_spread` (not in all):
                             # TR4 and TR5 trained once per run, mean +- sd on TS4 and TS5
@@ -121,8 +121,7 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
   iou_threshold: 0.5     # second stage (low-score detections): IoU only
   min_hits: 3            # consecutive matches before a track is reported
   confirm_first_frame: false  # true: the tracks born on the first frame tracked are reported
-                         # at once (as ByteTrack, BoT-SORT); off until tune is robust to it
-                         # (README: Tracking, step 5)
+                         # at once (as ByteTrack, BoT-SORT; step 6 of Tracker.step)
   tentative_iou: 0.3     # tracks not yet confirmed match the detections the confirmed ones
                          # left, by IoU >= tentative_iou (as BoT-SORT's unconfirmed stage)
   max_age: 30            # frames a lost track is kept
@@ -135,15 +134,16 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
                          # track; tune tries 5 and 10: a real detector's short false tracks)
   coast_min_precision: 0.5  # ... while at least this share of the sequence's coasted frames
                          # so far were bridged (matched again within coast_frames): an
-                         # estimate of the coasted boxes' precision; 0: always coast. 0.5 (a
-                         # coasted box as often right as wrong) is where tune starts; its
-                         # grid goes down from there, a lower value kept only where it pays
+                         # estimate of the coasted boxes' precision; 0: always coast
+                         # (step 8 of Tracker.step)
   reid: true             # re-identify lost tracks by appearance alone, outside the gate
   reid_similarity: 0.9   # ... where DoAS >= reid_similarity
   reid_radius: 2.0       # ... and the centre is within reid_radius track heights
   variant_settings:      # per-variant values of the keys above: the tune target's winners
-                         # (results/tuning/best.yaml, chosen on the val/ sequences from
-                         # the values above; README: Tracking)
+                         # (results/tuning/best.yaml, chosen on the val/ sequences from the
+                         # values above). Precedence: a shared key above that --config or
+                         # --configfile changes applies to every variant, over these; a
+                         # variant's own value changed there wins for that variant
     msdoas: {appearance_weight: 0.3, coast_frames: 5, coast_min_hits: 0,
              coast_min_precision: 0.3, gating: true, max_age: 60, max_cost: 0.7,
              min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
@@ -161,7 +161,7 @@ interpolation:           # offline variants (optional section): an online varian
                          # online variants; it needs the future, so it is never the online result)
   variants: [msdoas]     # online variants to interpolate, where tracker.variants has them; []: none
   max_gap: 30            # gaps of up to this many missing frames filled linearly (ByteTrack: 20;
-                         # 30 chosen on val/ among 5-50: README, Tracking)
+                         # chosen on val/)
 
 tuning:                  # snakemake --cores 2 tune: settings tried on the validation
                          # sequences (synth val/), one key at a time (results/tuning/)

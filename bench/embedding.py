@@ -3,7 +3,7 @@
     python bench/embedding.py [--threads 2] [--batch 64] [--seconds 3] [--out FILE.json]
 
 Reports crops/s of the default (config.yaml) and the paper-size VGG11 net in fp32 and bf16,
-eager and compiled (the forward pass ``msdoas.embedding.embed`` runs, uint8 crops in,
+eager and compiled (the forward pass ``msdoas.embedding.inference.embed`` runs, uint8 crops in,
 1000-d features out), the GFLOP/s they reach, and the ratio of that to the fp32 and bf16
 matmul GFLOP/s measured in the same process; compiled rows also give the seconds the first
 call took (compilation). Ratios, not absolute times, are what to compare across machines.
@@ -20,8 +20,9 @@ import torch
 
 from msdoas.config import load_config
 from msdoas.settings import stage_settings
-from msdoas.embedding import (EmbeddingArch, TrainSettings, VGG11Embedding,
-                              compile_available, flops_per_crop, inference_forward)
+from msdoas.embedding.inference import compile_available, inference_forward
+from msdoas.embedding.net import EmbeddingArch, VGG11Embedding, flops_per_crop
+from msdoas.embedding.training import TrainSettings
 from msdoas.modelio import bf16_supported
 
 

@@ -43,7 +43,9 @@ def embed() -> None:
     import torch
 
     from msdoas.config import load_config
-    from msdoas.embedding import TrainSettings, VGG11Embedding, inference_forward
+    from msdoas.embedding.inference import inference_forward
+    from msdoas.embedding.net import VGG11Embedding
+    from msdoas.embedding.training import TrainSettings
     from msdoas.settings import stage_settings
     config = load_config()
     arch = TrainSettings.from_config(stage_settings(config, "train-embedding")).arch
@@ -61,8 +63,9 @@ def score() -> None:
     import torch
 
     from msdoas.features import FeatureBank, TrackletFeatures
-    from msdoas.head import HeadSettings, MSDoASHead
-    from msdoas.head import score as score_head
+    from msdoas.head.model import MSDoASHead
+    from msdoas.head.training import HeadSettings
+    from msdoas.head.training import score as score_head
     rng = np.random.default_rng(0)
     features = FeatureBank({"SYN": rng.standard_normal((28000, 1000), dtype=np.float32)})
     torch.manual_seed(0)

@@ -18,8 +18,8 @@ with the project's Python, this script (1) makes or checks that venv, (2) runs i
 with ``--run-peers``, which writes ``<out>/results/<peer>/<SEQ>.txt`` (MOTChallenge:
 ``frame,id,x,y,w,h,score,-1,-1,-1``, frames as in det.txt) and ``<out>/results/speed.json``,
 and (3) scores every peer and every variant under ``--ours`` with
-:func:`msdoas.metrics.mot_summary` (TrackEval's counts). The ``--run-peers`` role imports no
-msdoas (the peers venv has no project install): it reads det.txt, seqinfo.ini and the
+:func:`msdoas.metrics.scoring.mot_summary` (TrackEval's counts). The ``--run-peers`` role
+imports no msdoas (the peers venv has no project install): it reads det.txt, seqinfo.ini and the
 detection-feature Parquet files (schema in :mod:`msdoas.features`) itself.
 
 **What every peer sees.** The whole det.txt of each sequence, every frame from 1 to seqLength
@@ -160,7 +160,7 @@ def write_atomic(path: Path, data: str | bytes) -> None:
 
 
 def split_detector(name: str) -> tuple[str, str | None]:
-    """``SYN-08-DPM`` -> (``SYN-08``, ``DPM``), as :func:`msdoas.mot.split_detector` does
+    """``SYN-08-DPM`` -> (``SYN-08``, ``DPM``), as :func:`msdoas.mot.sequences.split_detector` does
     (repeated here because the peers venv cannot import msdoas)."""
     match = DETECTOR.match(name)
     return (match["base"], match["detector"]) if match else (name, None)
@@ -263,7 +263,7 @@ class SeqInfo:
 
 
 def read_seqinfo(folder: Path) -> SeqInfo:
-    """The few seqinfo.ini keys the peers need (msdoas.mot.read_seqinfo checks them all)."""
+    """The few seqinfo.ini keys the peers need (msdoas.mot.formats.read_seqinfo checks them all)."""
     parser = configparser.ConfigParser()
     parser.optionxform = str
     if not parser.read(folder / "seqinfo.ini"):
@@ -519,10 +519,10 @@ METRICS = ("HOTA", "IDF1", "MOTA", "IDsw")
 
 def load_sequences(folders: list[Path]) -> tuple[list, dict]:
     """The sequences that have gt (the others cannot be scored) and their gt, read once."""
-    from msdoas import mot
+    from msdoas.mot.sequences import load_sequence
     sequences, gts = [], {}
     for folder in folders:
-        seq = mot.load_sequence(folder)
+        seq = load_sequence(folder)
         if not seq.has_gt:
             log.info("%s: no gt, not scored", seq.name)
             continue
@@ -535,16 +535,17 @@ def load_sequences(folders: list[Path]) -> tuple[list, dict]:
 
 def overall(results_dir: Path, sequences: list, gts: dict) -> dict | None:
     """HOTA, IDF1, MOTA, IDsw over all sequences (the OVERALL row of
-    :func:`msdoas.metrics.mot_summary`), or None when a sequence's results are missing."""
-    from msdoas import metrics, mot
+    :func:`msdoas.metrics.scoring.mot_summary`), or None when a sequence's results are missing."""
+    from msdoas.metrics.scoring import mot_summary
+    from msdoas.mot.formats import read_results
     pairs = {}
     for seq in sequences:
         path = results_dir / f"{seq.name}.txt"
         if not path.is_file():
             log.warning("%s: missing, %s not scored", path, results_dir.name)
             return None
-        pairs[seq.name] = (gts[seq.name], mot.read_results(path, seq.info.seq_length))
-    row = metrics.mot_summary(pairs).loc["OVERALL"]
+        pairs[seq.name] = (gts[seq.name], read_results(path, seq.info.seq_length))
+    row = mot_summary(pairs).loc["OVERALL"]
     return {name: float(row[name]) for name in METRICS}
 
 
@@ -611,9 +612,9 @@ def write_markdown(path: Path, rows: list[dict], sequences: list, threads: int) 
     lines = [
         "# Published trackers and msdoas on the same detections", "",
         f"{len(sequences)} sequences ({sequences[0].name} ... {sequences[-1].name}), each "
-        "tracker fed the whole det.txt; scored with `msdoas.metrics.mot_summary` (TrackEval's "
-        "HOTA, IDF1, MOTA and IDsw, all sequences combined). Peers at their library defaults "
-        "(frame_rate from seqinfo.ini where a tracker takes one); "
+        "tracker fed the whole det.txt; scored with `msdoas.metrics.scoring.mot_summary` "
+        "(TrackEval's HOTA, IDF1, MOTA and IDsw, all sequences combined). Peers at their "
+        "library defaults (frame_rate from seqinfo.ini where a tracker takes one); "
         "DPM scores through a sigmoid for the peers; re-id peers fed our detection features "
         f"(L2-normalised). Frames/s: the library's update call alone, {threads} thread(s); "
         "ours: association frames/s from the tracking logs (another process). "

@@ -27,7 +27,7 @@ _THREADS = next((sys.argv[k + 1] for k, arg in enumerate(sys.argv[:-1]) if arg =
 for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, _THREADS)
 
-import argparse  # noqa: E402 (after the thread variables, which NumPy reads on import)
+import argparse  # after the thread variables (pyproject.toml: per-file-ignores)
 import json
 import tempfile
 import time
@@ -39,12 +39,16 @@ import torch
 
 from msdoas.config import load_config
 from msdoas.crops import crops_by_frame
-from msdoas.embedding import InferenceSettings, VGG11Embedding, embed, use_bf16
-from msdoas.head import HeadSettings, MSDoASHead
+from msdoas.embedding.inference import InferenceSettings, embed
+from msdoas.embedding.net import VGG11Embedding
+from msdoas.head.model import MSDoASHead
+from msdoas.head.training import HeadSettings
+from msdoas.modelio import use_bf16
 from msdoas.settings import stage_settings
-from msdoas.tracking import Tracker, TrackerSettings
-from msdoas.tracking.appearance import MULTI_SHOT, VARIANTS
+from msdoas.tracking.settings import TrackerSettings
+from msdoas.tracking.tracker import Tracker
 from msdoas.tracking.run import track_detections
+from msdoas.tracking.variants import MULTI_SHOT, VARIANTS
 
 
 def synthetic_detections(people: int, frames: int, seed: int = 0
@@ -87,7 +91,7 @@ def association_fps(variant: str, det: pd.DataFrame, features: np.ndarray, frame
 
 def end_to_end_fps(frames: int, seed: int, settings: TrackerSettings, head: MSDoASHead,
                    embedding: InferenceSettings) -> dict[str, float]:
-    from msdoas import mot
+    from msdoas.mot.sequences import load_sequence
     from msdoas.synth import SynthSettings, generate_sequence, plan_sequences
     config = load_config()
     synth = SynthSettings.from_config({**config["synth"], "frames": [frames, frames],
@@ -96,7 +100,7 @@ def end_to_end_fps(frames: int, seed: int, settings: TrackerSettings, head: MSDo
     with tempfile.TemporaryDirectory() as root:
         generate_sequence(plan, synth, seed, root)
         path = next(Path(root).rglob("*-FRCNN"))
-        seq = mot.load_sequence(path)
+        seq = load_sequence(path)
         det = seq.read_det()
         det = det[det["score"] >= settings.low_score].reset_index(drop=True)
         model = VGG11Embedding(embedding.arch).eval()

@@ -90,13 +90,13 @@ def cmd_split(args: argparse.Namespace) -> None:
 
 
 def cmd_train_embedding(args: argparse.Namespace) -> None:
-    from msdoas.embedding import TrainSettings, train_model
+    from msdoas.embedding.training import TrainSettings, train_model
     train_model(args.crops, args.split, args.out_model, args.out_history,
                 _settings(args, TrainSettings), args.seed, args.device, _progress(args))
 
 
 def cmd_embed(args: argparse.Namespace) -> None:
-    from msdoas.embedding import InferenceSettings, embed_sequence
+    from msdoas.embedding.inference import InferenceSettings, embed_sequence
     embed_sequence(args.model, args.crops, args.split, args.out,
                    _settings(args, InferenceSettings), args.device, _progress(args))
 
@@ -113,7 +113,7 @@ def cmd_tracklet_summary(args: argparse.Namespace) -> None:
 
 
 def cmd_train_head(args: argparse.Namespace) -> None:
-    from msdoas.head import HeadSettings, fit_head
+    from msdoas.head.training import HeadSettings, fit_head
     from msdoas.settings import head_seed
     train_set = Path(args.train).stem
     settings = _settings(args, HeadSettings, train_set=train_set)
@@ -147,14 +147,14 @@ def cmd_roc_figures(args: argparse.Namespace) -> None:
 
 def cmd_embed_detections(args: argparse.Namespace) -> None:
     from msdoas.detections import embed_detections
-    from msdoas.embedding import InferenceSettings
+    from msdoas.embedding.inference import InferenceSettings
     embed_detections(args.model, args.sequence_dirs, args.out,
                      _settings(args, InferenceSettings), args.device, _progress(args))
 
 
 def cmd_track(args: argparse.Namespace) -> None:
     from msdoas.tracking.run import EmbedHere, track_sequence
-    from msdoas.tracking.tracker import TrackerSettings
+    from msdoas.tracking.settings import TrackerSettings
     settings = _settings(args, TrackerSettings, sequence=Path(args.sequence_dir).name,
                          variant=args.variant)
     embed_here = None
@@ -187,14 +187,14 @@ def cmd_tuning_table(args: argparse.Namespace) -> None:
 
 
 def cmd_mot_metrics(args: argparse.Namespace) -> None:
-    from msdoas.metrics import score_tracking
+    from msdoas.metrics.scoring import score_tracking
     score_tracking(args.results, args.sequence_dirs, args.out_csv, args.out_md, args.title,
                    args.frame_ranges)
 
 
 def cmd_trackeval_export(args: argparse.Namespace) -> None:
     from msdoas.errors import MsdoasError
-    from msdoas.metrics import export_trackeval
+    from msdoas.metrics.export import export_trackeval
     per_variant = len(args.sequence_dirs)
     if len(args.results) != per_variant * len(args.variants):
         raise MsdoasError("give one --results file per variant and sequence, variant by "
@@ -206,21 +206,21 @@ def cmd_trackeval_export(args: argparse.Namespace) -> None:
 
 
 def cmd_submission(args: argparse.Namespace) -> None:
-    from msdoas.mot import pack_submission
+    from msdoas.mot.submission import pack_submission
     log.info("submission written to %s", pack_submission(args.results, args.out))
 
 
 def cmd_mot_comparison(args: argparse.Namespace) -> None:
-    from msdoas.metrics import compare_variants
+    from msdoas.metrics.export import compare_variants
     compare_variants(args.tables, args.out_csv, args.out_md)
 
 
 def cmd_overlay(args: argparse.Namespace) -> None:
-    from msdoas import mot
+    from msdoas.mot.formats import read_results
     from msdoas.plots import tracking_video
     frames = args.frames if args.frames is not None else _settings(args)
     log.info("overlay written to %s", tracking_video(
-        args.sequence_dir, mot.read_results(args.results), args.out, frames=frames,
+        args.sequence_dir, read_results(args.results), args.out, frames=frames,
         first=args.first_frame))
 
 
@@ -263,7 +263,7 @@ FRAMES = (("--frames",), {"type": int, "default": None, "help": "default: --conf
 
 
 def _frame_range(text: str):
-    from msdoas.mot import parse_frame_range
+    from msdoas.mot.sequences import parse_frame_range
     try:
         return parse_frame_range(text)
     except ValueError as exc:
@@ -346,7 +346,7 @@ def _learning_commands() -> list[Command]:
 
 def _tracking_commands() -> list[Command]:
     """The tracking stages' commands (detection features, tracker, metrics, exports)."""
-    from msdoas.tracking.appearance import VARIANTS
+    from msdoas.tracking.variants import VARIANTS
     return [
         Command("embed-detections", "features of every detection of a sequence's detector "
                 "copies", cmd_embed_detections, (

@@ -7,6 +7,7 @@ run before any job starts.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import re
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,8 @@ import jsonschema
 import yaml
 
 from msdoas.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 SCHEMA_PATH = PROJECT_ROOT / "workflow" / "schemas" / "config.schema.yaml"
@@ -29,15 +32,22 @@ TRACKER_WORKFLOW_KEYS = ("head", "variants", "splits", "real_sequences", "detect
 
 
 def load_schema() -> dict[str, Any]:
-    """The config schema, with ``tracker.variant_settings`` and ``tuning.grid`` filled in
-    from the tracker's own association keys (one definition of each key and its type)."""
+    """The config schema, with the tracker's variants (their declaration) and, for
+    ``tracker.variant_settings`` and ``tuning.grid``, the tracker's own association keys
+    filled in (one definition of each variant, key and type)."""
+    from msdoas.tracking.variants import VARIANTS
     with open(SCHEMA_PATH, encoding="utf-8") as handle:
         schema = yaml.safe_load(handle)
     tracker = schema["properties"]["tracker"]["properties"]
     association = {k: v for k, v in tracker.items()
                    if k not in TRACKER_WORKFLOW_KEYS and k != "bf16"}
-    for variant in tracker["variant_settings"]["properties"].values():
-        variant.update(type="object", additionalProperties=False, properties=association)
+    tracker["variants"]["items"]["enum"] = list(VARIANTS)
+    schema["properties"]["interpolation"]["properties"]["variants"]["items"]["enum"] = list(
+        VARIANTS)
+    tracker["variant_settings"]["properties"] = {
+        variant: {"description": f"The {variant} variant's own values.", "type": "object",
+                  "additionalProperties": False, "properties": association}
+        for variant in VARIANTS}
     schema["properties"]["tuning"]["properties"]["grid"].update(
         additionalProperties=False,
         properties={k: {"description": f"Values of tracker.{k} to try.", "type": "array",
@@ -148,11 +158,48 @@ def coerce_strings(value: Any, schema: dict[str, Any]) -> Any:
     return value
 
 
-def validate_config(config: dict[str, Any]) -> dict[str, Any]:
+def _read_yaml(path: Path) -> Any:
+    with open(path, encoding="utf-8") as handle:
+        return yaml.safe_load(handle)
+
+
+def share_changed_tracker_values(config: dict[str, Any], base: dict[str, Any]
+                                 ) -> list[str]:
+    """Make a shared ``tracker`` value that differs from ``base``'s (a ``--config`` or
+    ``--configfile`` over config.yaml) act on every variant, in place: it replaces a
+    variant's ``variant_settings`` value that is still ``base``'s, so no given value is
+    silently shadowed; a variant's own value changed too wins for that variant. Returns
+    one line per value applied, to tell the user."""
+    tracker, base_tracker = config.get("tracker"), (base or {}).get("tracker") or {}
+    if not isinstance(tracker, dict) or not isinstance(tracker.get("variant_settings"), dict):
+        return []
+    base_own = base_tracker.get("variant_settings") or {}
+    applied = []
+    for key, value in tracker.items():
+        if key in TRACKER_WORKFLOW_KEYS or key not in base_tracker or value == base_tracker[key]:
+            continue
+        for variant, own in tracker["variant_settings"].items():
+            if (isinstance(own, dict) and key in own
+                    and own[key] == (base_own.get(variant) or {}).get(key)):
+                own[key] = value
+                applied.append(f"tracker.{key}: {value!r} (given) applies to {variant} too, "
+                               f"over its variant_settings value {base_own[variant][key]!r}")
+    return applied
+
+
+def validate_config(config: dict[str, Any], base: str | Path | None = None
+                    ) -> dict[str, Any]:
     """Raise :class:`ConfigError` listing every problem; return the config (its strings that
-    stand for numbers or booleans parsed, in place: :func:`coerce_strings`) if none."""
+    stand for numbers or booleans parsed, in place: :func:`coerce_strings`) if none.
+    ``base``: the config file the given values were merged over (the Snakefile's
+    config.yaml), whose changed shared tracker values then act on every variant
+    (:func:`share_changed_tracker_values`, each one logged)."""
     schema = load_schema()
     coerce_strings(config, schema)
+    if base is not None:
+        base_config = coerce_strings(_read_yaml(Path(base)), schema)
+        for line in share_changed_tracker_values(config, base_config):
+            log.warning("%s", line)
     validator = jsonschema.Draft202012Validator(schema)
     problems = []
     for error in sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path)):
@@ -188,7 +235,7 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
     if not isinstance(config, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level")
-    return validate_config(config)
+    return validate_config(config, base=DEFAULT_CONFIG)
 
 
 def settings_from_section(cls: type, section: dict[str, Any]):

@@ -36,10 +36,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from msdoas import mot
 from msdoas.atomic import atomic_path
 from msdoas.config import StageSettings
 from msdoas.errors import MotFormatError
+from msdoas.mot.formats import PEDESTRIAN
+from msdoas.mot.sequences import FrameRange, Sequence, cut_frames, load_sequence
 
 log = logging.getLogger(__name__)
 
@@ -64,10 +65,10 @@ class CropSettings(StageSettings):
 
 
 def crop_sequence(sequence_dir: Path, out: Path, settings: CropSettings,
-                  progress: bool = True, frames: mot.FrameRange | None = None) -> pd.DataFrame:
+                  progress: bool = True, frames: FrameRange | None = None) -> pd.DataFrame:
     """Stage crops: the 64x128 crops of one sequence's kept gt rows (of ``frames`` only:
     the learning half of the half protocol), to Parquet."""
-    seq = mot.load_sequence(sequence_dir)
+    seq = load_sequence(sequence_dir)
     meta, pixels = extract_crops(seq, settings.classes, settings.min_visibility, progress,
                                  frames)
     write_crops(out, meta, pixels)
@@ -81,7 +82,7 @@ def select_rows(gt: pd.DataFrame, classes: SequenceType[int], min_visibility: fl
     """The gt rows that become crops (see the module docstring for the rule)."""
     cls = gt["class"].to_numpy()
     wanted = np.isin(cls, list(classes))
-    considered = (gt["consider"].to_numpy() != 0) | (cls != mot.PEDESTRIAN)
+    considered = (gt["consider"].to_numpy() != 0) | (cls != PEDESTRIAN)
     visible = gt["visibility"].to_numpy(np.float64) >= float(min_visibility)
     return gt[wanted & considered & visible]
 
@@ -96,11 +97,11 @@ def clip_boxes(x: np.ndarray, y: np.ndarray, w: np.ndarray, h: np.ndarray, width
     return np.stack([x0, y0, x1, y1], axis=1)
 
 
-def extract_crops(seq: mot.Sequence, classes: SequenceType[int], min_visibility: float,
-                  progress: bool = True, frames: mot.FrameRange | None = None
+def extract_crops(seq: Sequence, classes: SequenceType[int], min_visibility: float,
+                  progress: bool = True, frames: FrameRange | None = None
                   ) -> tuple[pd.DataFrame, np.ndarray]:
     """Read each frame once and cut all its crops: (meta columns, (n, 128, 64, 3) pixels)."""
-    gt = mot.cut_frames(seq.read_gt(), frames)
+    gt = cut_frames(seq.read_gt(), frames)
     rows = select_rows(gt, classes, min_visibility).sort_values(["frame", "id"])
     boxes = clip_boxes(rows["x"].to_numpy(), rows["y"].to_numpy(), rows["w"].to_numpy(),
                        rows["h"].to_numpy(), seq.info.im_width, seq.info.im_height)
@@ -127,7 +128,7 @@ def cut_boxes(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return out
 
 
-def read_frame(seq: mot.Sequence, frame: int) -> np.ndarray:
+def read_frame(seq: Sequence, frame: int) -> np.ndarray:
     """Decode one frame (BGR), checking it exists and has the size seqinfo.ini gives."""
     path = seq.image_path(frame)
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -141,7 +142,7 @@ def read_frame(seq: mot.Sequence, frame: int) -> np.ndarray:
     return image
 
 
-def crops_by_frame(seq: mot.Sequence, frames: np.ndarray, boxes: np.ndarray,
+def crops_by_frame(seq: Sequence, frames: np.ndarray, boxes: np.ndarray,
                    progress: bool = False, desc: str = "crops") -> np.ndarray:
     """Crops of 1-based MOT boxes listed with their frames; each frame is decoded once.
 

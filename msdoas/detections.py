@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from msdoas import mot
 from msdoas.errors import MsdoasError
 from msdoas.features import BOX_COLUMNS
+from msdoas.mot.sequences import Sequence, load_sequence
 
 log = logging.getLogger(__name__)
 
 
-def check_shared_images(copies: list[mot.Sequence]) -> None:
+def check_shared_images(copies: list[Sequence]) -> None:
     """Detector copies of one sequence must show the same frames (MOT17 copies do)."""
     first = copies[0]
     for seq in copies[1:]:
@@ -34,7 +34,7 @@ def check_shared_images(copies: list[mot.Sequence]) -> None:
                               "(length or image size); detector copies must share frames")
 
 
-def crop_all_copies(copies: list[mot.Sequence], progress: bool = False
+def crop_all_copies(copies: list[Sequence], progress: bool = False
                     ) -> tuple[list[pd.DataFrame], np.ndarray]:
     """Each copy's det table and the (n, 128, 64, 3) crops of all of them, in order."""
     from msdoas.crops import crops_by_frame
@@ -51,14 +51,15 @@ def crop_all_copies(copies: list[mot.Sequence], progress: bool = False
 def embed_detections(model_path: Path, sequence_dirs: list[Path], outs: list[Path],
                      settings, device_name: str = "auto", progress: bool = True) -> None:
     """Stage embed-detections: the features of every detection of one sequence's detector
-    copies, one file per copy (``settings``: :class:`embedding.InferenceSettings`)."""
-    from msdoas.embedding import embed_with_settings, load_model, resolve_device
+    copies, one file per copy (``settings``: :class:`embedding.inference.InferenceSettings`)."""
+    from msdoas.embedding.inference import embed_with_settings, resolve_device
+    from msdoas.embedding.net import load_model
     from msdoas.features import write_detection_features
     if len(outs) != len(sequence_dirs):
         raise MsdoasError("give one --out file per --sequence-dirs folder")
     device = resolve_device(device_name)
     model = load_model(model_path, device, expected=settings.arch)
-    copies = [mot.load_sequence(d) for d in sequence_dirs]
+    copies = [load_sequence(d) for d in sequence_dirs]
     dets, pixels = crop_all_copies(copies, progress=progress)
     features, bf16, compiled = embed_with_settings(model, pixels, device, settings,
                                                    progress=progress)

@@ -38,7 +38,7 @@ def _tanh_distance(squared: np.ndarray) -> np.ndarray:
 def evidence_from_squared(squared: np.ndarray) -> np.ndarray:
     """(P, T) squared distances of a detection to a track's last T features, most recent
     first -> (P, T + 3) evidence, as
-    :func:`msdoas.head.evidence` computes it in training (the MS-DoAS head's evidence
+    :func:`msdoas.head.inputs.evidence` computes it in training (the MS-DoAS head's evidence
     contrast): 1 - single-shot DoAS, sorted, then x1..x3 in order."""
     distance = _tanh_distance(squared)
     return np.concatenate([np.sort(distance, axis=1), distance[:, :ORDERED_EVIDENCE]], axis=1)
@@ -47,7 +47,7 @@ def evidence_from_squared(squared: np.ndarray) -> np.ndarray:
 def history_coherence_from_squared(within: np.ndarray) -> np.ndarray:
     """(A, T, T) squared distances between a track's last T features, most recent first ->
     (A, T, 3): each element's mean and least tanh(d^2 / 2) to the other elements, and its
-    recency i / T, as :func:`msdoas.head.history_coherence` computes them in training."""
+    recency i / T, as :func:`msdoas.head.inputs.history_coherence` computes them in training."""
     count, T = within.shape[:2]
     distance = _tanh_distance(within)
     others = ~np.eye(T, dtype=bool)
@@ -60,5 +60,5 @@ def history_coherence_from_squared(within: np.ndarray) -> np.ndarray:
 def coherence_from_squared(squared: np.ndarray, coherence: np.ndarray) -> np.ndarray:
     """(P, T) squared distances of each pair's detection to its track's last T features and
     the (P, T, 3) :func:`history_coherence_from_squared` of that track -> (P, T, 4), the
-    coherence elements of :func:`msdoas.head.coherence_elements`."""
+    coherence elements of :func:`msdoas.head.inputs.coherence_elements`."""
     return np.concatenate([_tanh_distance(squared)[..., None], coherence], -1)

@@ -118,7 +118,8 @@ def evaluate_head(head_path: Path, tracklets: list[Path], feature_paths: list[Pa
                   outs: list[Path]) -> None:
     """Stage evaluate: the ROC table of one head on each test set, ``outs[k]`` for
     ``tracklets[k]`` (``results/roc/``), the head loaded once."""
-    from msdoas.head import load_head, score
+    from msdoas.head.model import load_head
+    from msdoas.head.training import score
     head = load_head(head_path)
     _score_sets(tracklets, feature_paths, outs, str(head_path),
                 lambda bank, data: score(head, bank, data))

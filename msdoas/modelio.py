@@ -96,7 +96,10 @@ def bf16_supported(device: torch.device) -> bool:
 
 
 def use_bf16(setting: str | bool, device: torch.device) -> bool:
-    """``bf16: auto`` uses bf16 where the CPU or GPU computes it natively."""
+    """``bf16: auto`` uses bf16 where the CPU or GPU computes it natively; a string other
+    than ``auto`` (``"false"`` from a by-hand ``--settings``) is refused, not read as true."""
     if setting == "auto":
         return bf16_supported(device)
-    return bool(setting)
+    if not isinstance(setting, bool):
+        raise ValueError(f"bf16 must be auto, true or false, not {setting!r}")
+    return setting

@@ -12,7 +12,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from msdoas import mot
+from msdoas.mot.sequences import (FrameRange, Sequence, discover_sequences, format_frame_range,
+                                  halves, load_sequence, preferred_detector,
+                                  unique_sequences as mot_unique_sequences)
 from msdoas.synth import VAL_SPLIT, SynthSettings, job_to_json, plan_sequences
 
 SYNTH_ROOT = "results/data/SYN17"
@@ -30,12 +32,12 @@ class SequenceRef:
     path: str  # the folder, relative to the working directory or absolute
     has_gt: bool = True  # a real test sequence (MOT17's, MOT20's) may have no gt
     length: int = 0  # frames (seqinfo.ini's seqLength; 0 for a planned synthetic one)
-    frames: mot.FrameRange | None = None  # the frames this use of it reads (None: all)
+    frames: FrameRange | None = None  # the frames this use of it reads (None: all)
 
     @property
     def frame_range(self) -> str:
         """:attr:`frames` as the rules pass it (``FIRST:LAST`` or ``all``)."""
-        return mot.format_frame_range(self.frames)
+        return format_frame_range(self.frames)
 
     @property
     def gt(self) -> str:
@@ -78,18 +80,18 @@ def sequences(config: dict[str, Any]) -> list[SequenceRef]:
     return [_ref(s) for s in found]
 
 
-def _discovered(config: dict[str, Any]) -> list[mot.Sequence]:
+def _discovered(config: dict[str, Any]) -> list[Sequence]:
     """The real root's sequences: every question the DAG asks (what is learnt, tracked,
     tuned on, the protocol) reads the same folders, so they are read once."""
     return _discover(str(config["dataset"]["root"]), tuple(config["dataset"]["splits"]))
 
 
 @functools.lru_cache(maxsize=8)
-def _discover(root: str, splits: tuple[str, ...]) -> list[mot.Sequence]:
-    return mot.discover_sequences(root, splits)
+def _discover(root: str, splits: tuple[str, ...]) -> list[Sequence]:
+    return discover_sequences(root, splits)
 
 
-def _ref(seq: mot.Sequence, split: str | None = None) -> SequenceRef:
+def _ref(seq: Sequence, split: str | None = None) -> SequenceRef:
     return SequenceRef(split=seq.split if split is None else split, name=seq.name,
                        base=seq.base, detector=seq.detector, path=str(seq.path),
                        has_gt=seq.has_gt, length=seq.info.seq_length)
@@ -113,9 +115,9 @@ def protocol(config: dict[str, Any]) -> str:
     return IDENTITY if any(ref.has_gt for ref in held_out) else HALF
 
 
-def _halves(ref: SequenceRef) -> tuple[mot.FrameRange, mot.FrameRange]:
+def _halves(ref: SequenceRef) -> tuple[FrameRange, FrameRange]:
     try:
-        return mot.halves(ref.length)
+        return halves(ref.length)
     except ValueError as exc:
         raise ValueError(f"{ref.path}: {exc} (the half protocol: dataset.protocol: identity "
                          "tracks the test folder instead)") from None
@@ -143,10 +145,10 @@ def _train_with_gt(config: dict[str, Any]) -> list[SequenceRef]:
 def unique_sequences(config: dict[str, Any]) -> list[SequenceRef]:
     """One copy per sequence (the copies share images and gt): what crops are taken from."""
     if is_synthetic(config):
-        primary = mot.preferred_detector(synth_settings(config).detectors)
+        primary = preferred_detector(synth_settings(config).detectors)
         return [ref for ref in sequences(config) if ref.detector == primary]
     found = _discovered(config)
-    return [_ref(s) for s in mot.unique_sequences(found)]
+    return [_ref(s) for s in mot_unique_sequences(found)]
 
 
 def learning_sequences(config: dict[str, Any]) -> list[SequenceRef]:
@@ -203,7 +205,7 @@ def tracked_sequences(config: dict[str, Any]) -> list[SequenceRef]:
         refs = [_tracking_half(ref) for ref in _train_with_gt(config)] + \
             [ref for ref in refs if ref.split != "train"]
     for folder in config["tracker"]["real_sequences"]:
-        refs.append(_ref(mot.load_sequence(folder), split="real"))
+        refs.append(_ref(load_sequence(folder), split="real"))
     names = [ref.name for ref in refs]
     duplicated = sorted({n for n in names if names.count(n) > 1})
     if duplicated:

@@ -8,8 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from msdoas import mot
 from msdoas.atomic import write_bytes_atomic
+from msdoas.errors import MotFormatError
+from msdoas.mot.sequences import Sequence, load_sequence
 
 
 def identity_colour(ident: int) -> tuple[int, int, int]:
@@ -34,7 +35,7 @@ def draw_boxes(image: np.ndarray, rows: list[tuple[int, float, float, float, flo
     return out
 
 
-def _gt_boxes(seq: mot.Sequence):
+def _gt_boxes(seq: Sequence):
     """Per frame: gt boxes labelled with their id (and class where not evaluated)."""
     gt = seq.read_gt()
 
@@ -46,7 +47,7 @@ def _gt_boxes(seq: mot.Sequence):
     return rows
 
 
-def _det_boxes(seq: mot.Sequence):
+def _det_boxes(seq: Sequence):
     """Per frame: the detections, labelled with their score, in one colour each."""
     det = seq.read_det()
 
@@ -62,7 +63,7 @@ def render_preview(sequence_dir: str | Path, out_path: str | Path, frames: int =
                    max_width: int = 1920) -> Path:
     """A grid of ``frames`` evenly spaced frames with gt boxes (grey: not evaluated), or,
     for a sequence without gt (a MOT17 test sequence), its detections with their scores."""
-    seq = mot.load_sequence(sequence_dir)
+    seq = load_sequence(sequence_dir)
     boxes_of = _gt_boxes(seq) if seq.has_gt else _det_boxes(seq)
     picks = np.unique(np.linspace(1, seq.info.seq_length, frames).round().astype(int))
     tiles = []
@@ -70,8 +71,8 @@ def render_preview(sequence_dir: str | Path, out_path: str | Path, frames: int =
         path = seq.image_path(int(frame))
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
-            raise mot.MotFormatError(path, None, "image missing or unreadable",
-                                     "restore the frame image")
+            raise MotFormatError(path, None, "image missing or unreadable",
+                                 "restore the frame image")
         tile = draw_boxes(image, boxes_of(int(frame)))
         label = f"{seq.name} frame {frame}" + ("" if seq.has_gt else " (detections, no gt)")
         cv2.putText(tile, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7,
@@ -134,7 +135,7 @@ def tracking_video(sequence_dir: str | Path, results, out_path: str | Path,
     import os
     import tempfile
 
-    seq = mot.load_sequence(sequence_dir)
+    seq = load_sequence(sequence_dir)
     last = min(first + frames - 1, seq.info.seq_length)
     scale = min(1.0, max_width / seq.info.im_width)
     size = (int(seq.info.im_width * scale), int(seq.info.im_height * scale))
@@ -152,8 +153,8 @@ def tracking_video(sequence_dir: str | Path, results, out_path: str | Path,
         for frame in range(first, last + 1):
             image = cv2.imread(str(seq.image_path(frame)), cv2.IMREAD_COLOR)
             if image is None:
-                raise mot.MotFormatError(seq.image_path(frame), None,
-                                         "image missing or unreadable", "restore the frame")
+                raise MotFormatError(seq.image_path(frame), None,
+                                     "image missing or unreadable", "restore the frame")
             rows = results.iloc[by_frame.get(frame, [])]
             boxes = [(int(i), x, y, w, h, str(int(i)), False)
                      for i, x, y, w, h in zip(rows["id"], rows["x"], rows["y"], rows["w"],

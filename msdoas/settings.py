@@ -12,15 +12,15 @@ stage          settings (keys)                              typed settings
 preview        frames                                       (an int)
 crops          classes, min_visibility                      crops.CropSettings
 split          val_fraction, test_fraction, seed            splits.SplitSettings
-train-embedding the embedding keys but compile,              embedding.TrainSettings
+train-embedding the embedding keys but compile,              embedding.training.TrainSettings
                inference_batch
-embed          width, fc, batch_norm, bf16, compile,         embedding.InferenceSettings
+embed          width, fc, batch_norm, bf16, compile,         embedding.inference.InferenceSettings
                inference_batch (also embed-detections)
 tracklets      the tracklets section                        tracklets.TrackletSettings
-train-head     the head keys with the set's per_set          head.HeadSettings
+train-head     the head keys with the set's per_set          head.training.HeadSettings
                overrides but seed (the job's --seed is
                :func:`head_seed`)
-track          the tracker's association keys (with the     tracking.TrackerSettings
+track          the tracker's association keys (with the     tracking.settings.TrackerSettings
                variant's variant_settings), the
                detector's score thresholds, memory = T
 tune           sequences (each validation sequence's        tuning.TuneSettings
@@ -37,7 +37,7 @@ import json
 from typing import Any, Callable
 
 from msdoas.config import TRACKER_WORKFLOW_KEYS
-from msdoas.mot import split_detector
+from msdoas.mot.sequences import split_detector
 
 #: embedding keys used only to compute features (a change reruns features, not training)
 EMBEDDING_INFERENCE_KEYS = ("compile", "inference_batch")

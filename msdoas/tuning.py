@@ -39,8 +39,6 @@ from msdoas.errors import MsdoasError
 
 log = logging.getLogger(__name__)
 
-#: tracker keys only the appearance variants read: not tuned for motion
-APPEARANCE_KEYS = ("appearance_weight", "reid", "reid_similarity", "reid_radius")
 SCORES = ("HOTA", "IDF1", "MOTA", "DetA", "AssA", "IDsw")
 
 
@@ -56,10 +54,9 @@ class TuneSettings(StageSettings):
     min_gain: float = 0.0
 
     def grid_for(self, variant: str) -> dict[str, list]:
-        """The grid keys ``variant`` reads (motion: none of :data:`APPEARANCE_KEYS`)."""
-        from msdoas.tracking.appearance import MOTION
-        return {k: list(v) for k, v in self.grid.items()
-                if not (variant == MOTION and k in APPEARANCE_KEYS)}
+        """The grid keys ``variant`` reads (motion: no appearance key)."""
+        from msdoas.tracking.variants import reads_setting
+        return {k: list(v) for k, v in self.grid.items() if reads_setting(variant, k)}
 
 
 @dataclass
@@ -75,13 +72,13 @@ class _Validation:
 
 def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant: str,
           settings: TuneSettings, frame_ranges: list) -> _Validation:
-    from msdoas import mot
     from msdoas.features import read_detection_features
-    from msdoas.tracking.appearance import MOTION
+    from msdoas.mot.sequences import cut_frames, load_sequence
     from msdoas.tracking.run import tracked_rows
+    from msdoas.tracking.variants import needs_of
     data = _Validation([], [], [], [], [])
     for k, folder in enumerate(sequence_dirs):
-        seq = mot.load_sequence(folder)
+        seq = load_sequence(folder)
         if not seq.has_gt:
             raise MsdoasError(f"{folder}: a validation sequence needs gt/gt.txt to score it")
         if seq.name not in settings.sequences:
@@ -90,10 +87,10 @@ def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant:
         keep, (_, last) = tracked_rows(det, settings.sequences[seq.name]["low_score"],
                                        frame_ranges[k], seq.info.seq_length)
         features = None
-        if variant != MOTION:
+        if needs_of(variant).features:
             features = read_detection_features(features_files[k], det)[keep]
         data.names.append(seq.name)
-        data.gt.append(mot.cut_frames(seq.read_gt(), frame_ranges[k]))
+        data.gt.append(cut_frames(seq.read_gt(), frame_ranges[k]))
         data.det.append(det[keep].reset_index(drop=True))
         data.features.append(features)
         data.frames.append(last)
@@ -103,9 +100,10 @@ def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant:
 def _score(data: _Validation, variant: str, settings: TuneSettings, trial: dict[str, Any],
            head) -> dict[str, float]:
     """Track every validation sequence with ``trial`` over the configured settings."""
-    from msdoas.metrics import mot_summary
+    from msdoas.metrics.scoring import mot_summary
     from msdoas.tracking.run import track_detections
-    from msdoas.tracking.tracker import Tracker, TrackerSettings
+    from msdoas.tracking.settings import TrackerSettings
+    from msdoas.tracking.tracker import Tracker
     pairs = {}
     for k, name in enumerate(data.names):
         tracker_settings = TrackerSettings.from_config({**settings.sequences[name], **trial})
@@ -162,26 +160,27 @@ def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings
                  frame_ranges: list | None = None) -> pd.DataFrame:
     """Stage tune: one variant's settings tried on the validation sequences (module doc);
     ``frame_ranges``: the frames of each that are tracked and scored (None: all)."""
-    from msdoas.tracking.appearance import MOTION, MULTI_SHOT
+    from msdoas.tracking.variants import needs_of
+    needs = needs_of(variant)
     if not sequence_dirs:
         raise MsdoasError("no validation sequences to tune on: the synthetic default has "
                           "them in val/ (synth.val_sequences), the half protocol in each "
                           "train sequence's learning half")
-    if variant != MOTION and (features_files is None
+    if needs.features and (features_files is None
                               or len(features_files) != len(sequence_dirs)):
         raise MsdoasError("give one --detections file per --sequence-dirs entry")
     head = None
-    if variant == MULTI_SHOT:
+    if needs.head:
         if head_file is None:
-            raise MsdoasError("the msdoas variant needs --head (an MS-DoAS head file)")
-        from msdoas.head import load_head
+            raise MsdoasError(f"the {variant} variant needs --head (an MS-DoAS head file)")
+        from msdoas.head.model import load_head
         head = load_head(head_file)
     frame_ranges = frame_ranges or [None] * len(sequence_dirs)
     if len(frame_ranges) != len(sequence_dirs):
         raise MsdoasError("give one --frame-ranges entry per --sequence-dirs entry")
     data = _load(sequence_dirs, features_files, variant, settings, frame_ranges)
     grid = settings.grid_for(variant)
-    from msdoas.tracking.tracker import TrackerSettings
+    from msdoas.tracking.settings import TrackerSettings
     configured = TrackerSettings.from_config(settings.sequences[data.names[0]])
     start = {key: getattr(configured, key) for key in grid}  # a key left out: its default
     rows, best = _descend(lambda trial: _score(data, variant, settings, trial, head),

@@ -37,7 +37,8 @@ embedding:
   margins: [0.3, 0.7]
   augment: true
   val_pairs: 64
-  bf16: auto
+  bf16: false            # fp32 everywhere: the reliability tests compare two runs byte for
+                          # byte in the mode every CPU has
   compile: false          # tests/test_embedding.py checks the compiled path once
   inference_batch: 256
 tracklets:
@@ -57,6 +58,7 @@ head:
   batch_size: 64
   lr: 0.05
   weight_decay: 0.0005
+  bf16: false
 evaluation:
   ablation_train_set: TR5
   ablation_epochs: 1
@@ -80,6 +82,7 @@ tracker:
   max_age: 30
   gating: true
   overlay_frames: 20
+  bf16: false
 
 tuning:
   grid:

@@ -35,6 +35,20 @@ def small_synth(tmp_path_factory: pytest.TempPathFactory):
     return root, settings, plans, stats
 
 
+@pytest.fixture(scope="session")
+def tiny_sets(small_synth):
+    """Train/val crop sets of the small dataset for the embedding tests (embedding_data)."""
+    from embedding_data import tiny_crop_sets
+    return tiny_crop_sets(small_synth)
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tiny_sets):
+    """The tiny embedding net briefly trained, (model, history), shared by its tests."""
+    from embedding_data import train_tiny
+    return train_tiny(tiny_sets)
+
+
 def run_snakemake(workdir: Path, *args: str, check: bool = True,
                   env: dict[str, str] | None = None,
                   snakefile: Path = PROJECT / "Snakefile") -> subprocess.CompletedProcess:
@@ -96,3 +110,27 @@ def _restore_float_mode():
     yield
     if "torch" in sys.modules:
         sys.modules["torch"].set_flush_denormal(False)
+
+
+@pytest.fixture(scope="session")
+def tud_campus() -> tuple[Path, Path]:
+    """motmetrics' TUD-Campus gt.txt and the tracker output (test.txt) it publishes scores
+    of: a real sequence every install has."""
+    import motmetrics
+    data = Path(motmetrics.__file__).parent / "data" / "TUD-Campus"
+    return data / "gt.txt", data / "test.txt"
+
+
+@pytest.fixture
+def lstm_batches(monkeypatch) -> list[int]:
+    """The batch sizes (padded) of every tracking-time LSTM call, as they happen."""
+    from msdoas.tracking.head_inference import HeadInference
+    batches: list[int] = []
+    encode = HeadInference.encode
+
+    def counted(self, histories):
+        batches.append(-(-len(histories) // 8) * 8)
+        return encode(self, histories)
+
+    monkeypatch.setattr("msdoas.tracking.head_inference.HeadInference.encode", counted)
+    return batches

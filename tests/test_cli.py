@@ -13,10 +13,10 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-from msdoas import mot
 from msdoas.cli import _commands, build_parser
 from msdoas.config import DEFAULT_CONFIG, load_config
 from msdoas.crops import extract_crops, read_crop_meta, read_crop_pixels, select_rows
+from msdoas.mot.sequences import Sequence, load_sequence
 
 COMMANDS = [command.name for command in _commands()]
 
@@ -88,7 +88,7 @@ def sequence_dir(small_synth) -> Path:
     return root / "train" / f"{plans[0].name}-FRCNN"
 
 
-def _check_crops(path: Path, seq: mot.Sequence, classes: list[int], min_visibility: float
+def _check_crops(path: Path, seq: Sequence, classes: list[int], min_visibility: float
                  ) -> int:
     """The file holds the crops the library cuts with these settings (the kept gt rows,
     less boxes under 2 pixels inside the image), pixels included."""
@@ -105,7 +105,7 @@ def _check_crops(path: Path, seq: mot.Sequence, classes: list[int], min_visibili
 
 
 def test_crops_from_settings_json_and_from_the_config(sequence_dir, tmp_path):
-    seq = mot.load_sequence(sequence_dir)
+    seq = load_sequence(sequence_dir)
     given = tmp_path / "given.parquet"
     done = _run("crops", "--quiet", "--sequence-dir", str(sequence_dir), "--out", str(given),
                 "--settings", '{"classes": [1], "min_visibility": 0.0}')
@@ -166,14 +166,14 @@ def test_train_head_by_hand_takes_the_configs_head_seed(monkeypatch, tmp_path, g
     (head_seed: seed + i + 1000 * head.seed); --seed, where given, wins."""
     import yaml
 
-    import msdoas.head
+    import msdoas.head.training
     from msdoas.cli import main
     config = load_config()
     config["head"]["seed"] = run
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(config))
     seen = {}
-    monkeypatch.setattr(msdoas.head, "fit_head", lambda *a: seen.setdefault("seed", a[6]))
+    monkeypatch.setattr(msdoas.head.training, "fit_head", lambda *a: seen.setdefault("seed", a[6]))
     args = ["train-head", "--train", str(tmp_path / "TR4.parquet"), "--val", "VAL4.parquet",
             "--features", "f.parquet", "--out-model", "m.pt", "--out-history", "h.csv",
             "--config", str(path)]

@@ -119,3 +119,44 @@ def test_strings_from_the_command_line_are_parsed_as_the_schema_types():
     bad["tracker"]["appearance_weight"] = "high"
     with pytest.raises(ConfigError, match="'tracker.appearance_weight': 'high' is not of type"):
         validate_config(bad)
+
+
+def _given(edit) -> tuple[dict, list[str]]:
+    """config.yaml with ``edit`` applied on top (as --config would), then resolved."""
+    from msdoas.config import share_changed_tracker_values
+    base = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    given = copy.deepcopy(base)
+    edit(given["tracker"])
+    return given, share_changed_tracker_values(given, base)
+
+
+def test_a_changed_shared_tracker_value_acts_on_every_variant():
+    config, applied = _given(lambda t: t.update(appearance_weight=0.55, max_age=12))
+    own = config["tracker"]["variant_settings"]
+    assert own["msdoas"]["appearance_weight"] == own["ssdoas"]["appearance_weight"] == 0.55
+    assert "appearance_weight" not in own["motion"]  # motion never had its own value
+    assert own["msdoas"]["max_age"] == own["ssdoas"]["max_age"] == own["motion"]["max_age"] == 12
+    assert len(applied) == 5 and all("(given) applies to" in line for line in applied)
+    assert any(line.startswith("tracker.max_age: 12 (given) applies to motion") for line in applied)
+
+
+def test_a_variants_own_changed_value_wins_and_unchanged_values_shadow_nothing():
+    def edit(tracker):
+        tracker["appearance_weight"] = 0.55
+        tracker["variant_settings"]["msdoas"]["appearance_weight"] = 0.45
+    config, applied = _given(edit)
+    own = config["tracker"]["variant_settings"]
+    assert own["msdoas"]["appearance_weight"] == 0.45  # the variant's own, changed too
+    assert own["ssdoas"]["appearance_weight"] == 0.55
+    # A full copy of config.yaml (every shared value as it is) changes nothing.
+    untouched, none = _given(lambda t: None)
+    assert none == [] and untouched == yaml.safe_load(DEFAULT_CONFIG.read_text())
+
+
+def test_a_by_hand_config_file_resolves_like_the_workflow(tmp_path):
+    edited = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    edited["tracker"]["reid_similarity"] = 0.8
+    path = tmp_path / "mine.yaml"
+    path.write_text(yaml.safe_dump(edited))
+    own = load_config(path)["tracker"]["variant_settings"]
+    assert own["msdoas"]["reid_similarity"] == own["ssdoas"]["reid_similarity"] == 0.8

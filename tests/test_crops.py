@@ -9,15 +9,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from msdoas import mot
 from msdoas.crops import (CROP_BYTES, CropSettings, clip_boxes, crop_sequence,
                           extract_crops, read_crop_meta, read_crop_pixels, select_rows,
                           write_crops)
 from msdoas.errors import MotFormatError
+from msdoas.mot.formats import GT_COLUMNS
+from msdoas.mot.sequences import load_sequence
 
 
 def _gt(rows: list[tuple]) -> pd.DataFrame:
-    return pd.DataFrame(rows, columns=mot.GT_COLUMNS)
+    return pd.DataFrame(rows, columns=GT_COLUMNS)
 
 
 def test_select_rows_rule():
@@ -42,7 +43,7 @@ def test_clip_boxes_to_the_image():
 @pytest.fixture(scope="module")
 def train_crops(small_synth):
     root, _, plans, _ = small_synth
-    seq = mot.load_sequence(root / "train" / f"{plans[0].name}-FRCNN")
+    seq = load_sequence(root / "train" / f"{plans[0].name}-FRCNN")
     meta, pixels = extract_crops(seq, [1], 0.25, progress=False)
     return seq, meta, pixels
 
@@ -82,7 +83,7 @@ def test_missing_frame_image_is_named(small_synth, tmp_path):
     shutil.copytree(root / "train" / f"{plans[0].name}-FRCNN", copy)
     (copy / "img1" / "000007.jpg").unlink()
     with pytest.raises(MotFormatError, match="000007.jpg"):
-        extract_crops(mot.load_sequence(copy), [1], 0.0, progress=False)
+        extract_crops(load_sequence(copy), [1], 0.0, progress=False)
 
 
 def test_crop_sequence_cuts_what_its_settings_ask(small_synth, tmp_path):
@@ -91,7 +92,7 @@ def test_crop_sequence_cuts_what_its_settings_ask(small_synth, tmp_path):
     settings = CropSettings.from_config({"classes": [1], "min_visibility": 0.6})
     assert settings == CropSettings(classes=(1,), min_visibility=0.6)
     meta = crop_sequence(folder, tmp_path / "c.parquet", settings, progress=False)
-    want, pixels = extract_crops(mot.load_sequence(folder), [1], 0.6, progress=False)
+    want, pixels = extract_crops(load_sequence(folder), [1], 0.6, progress=False)
     pd.testing.assert_frame_equal(meta, want)
     pd.testing.assert_frame_equal(read_crop_meta(tmp_path / "c.parquet"), want)
     np.testing.assert_array_equal(read_crop_pixels(tmp_path / "c.parquet"), pixels)

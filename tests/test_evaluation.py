@@ -86,7 +86,8 @@ def test_evaluate_single_shot_and_a_head_write_their_roc_files(tmp_path):
 
     from msdoas.doas import single_shot_doas
     from msdoas.features import load_tracklet_features
-    from msdoas.head import HeadArch, MSDoASHead, save_head, score
+    from msdoas.head.model import HeadArch, MSDoASHead, save_head
+    from msdoas.head.training import score
     from test_features import write_feature_world
     names = ("TS1", "TS4")
     feature_paths, sets = write_feature_world(tmp_path, names)

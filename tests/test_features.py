@@ -20,7 +20,7 @@ from msdoas.features import (FEATURE_DIM, FeatureBank, load_tracklet_features,
 
 def test_feature_size_is_the_embeddings():
     """The files' fixed width is what the embedding net's FC-8 gives."""
-    from msdoas.embedding import EmbeddingArch, VGG11Embedding
+    from msdoas.embedding.net import EmbeddingArch, VGG11Embedding
     model = VGG11Embedding(EmbeddingArch(width=0.0625, fc=16, batch_norm=True))
     assert model.fc8.out_features == FEATURE_DIM == 1000
     assert features.DETECTION_SCHEMA.field("feature").type == pa.list_(pa.float32(), FEATURE_DIM)

@@ -1,6 +1,6 @@
 """Fuzz the MOTChallenge readers: whatever a gt, det, results or seqinfo file holds, the reader
 returns the file's values or raises MotFormatError naming the file and the line; nothing else
-escapes (the contract of msdoas.mot's module docstring).
+escapes (the contract of msdoas.mot.formats's module docstring).
 
 Each property runs a fixed number of derandomized examples, so every CI run tries the same
 cases, and its test fails if fewer ran. The values a reader returns are checked against the
@@ -29,8 +29,9 @@ import pandas as pd
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from msdoas import mot
 from msdoas.errors import MotFormatError
+from msdoas.mot.formats import (DET_COLUMNS, GT_COLUMNS, PEDESTRIAN, RESULT_COLUMNS, SeqInfo,
+                                read_det, read_gt, read_results, read_seqinfo)
 
 T = TypeVar("T")
 Kind = Literal["gt", "det", "results"]
@@ -38,12 +39,12 @@ Kind = Literal["gt", "det", "results"]
 Verdict = Literal["accept", "reject", "either"]
 
 READERS: dict[Kind, Callable[..., pd.DataFrame]] = {
-    "gt": mot.read_gt, "det": mot.read_det, "results": mot.read_results}
+    "gt": read_gt, "det": read_det, "results": read_results}
 #: The column counts each file kind may have, and the file column of each output column
 #: (MOT15 gt replaces the last three, see _expected_columns).
 WIDTHS: dict[Kind, tuple[int, ...]] = {"gt": (9, 10), "det": (7, 10), "results": (10, 9)}
 COLUMNS: dict[Kind, list[str]] = {
-    "gt": mot.GT_COLUMNS, "det": mot.DET_COLUMNS, "results": mot.RESULT_COLUMNS}
+    "gt": GT_COLUMNS, "det": DET_COLUMNS, "results": RESULT_COLUMNS}
 SOURCES: dict[Kind, list[int]] = {
     "gt": list(range(9)), "det": [0, 2, 3, 4, 5, 6], "results": list(range(7))}
 INTEGER_COLUMNS = frozenset({"frame", "id", "consider", "class"})
@@ -91,7 +92,7 @@ def _expected_columns(kind: Kind, rows: list[list[float]]) -> dict[str, list[flo
     columns = {name: [row[i] for row in rows] for name, i in zip(COLUMNS[kind], SOURCES[kind])}
     if kind == "gt" and rows and len(rows[0]) == 10:  # MOT15: flag, then world coordinates
         columns["consider"] = [float(row[6] != 0) for row in rows]
-        columns["class"] = [float(mot.PEDESTRIAN)] * len(rows)
+        columns["class"] = [float(PEDESTRIAN)] * len(rows)
         columns["visibility"] = [1.0] * len(rows)
     return columns
 
@@ -138,7 +139,7 @@ def _assert_reference(frame: pd.DataFrame, kind: Kind, data: bytes) -> None:
     _assert_table(frame, kind, rows)
 
 
-def _assert_plausible(info: mot.SeqInfo) -> None:
+def _assert_plausible(info: SeqInfo) -> None:
     """What every SeqInfo the reader returns must satisfy."""
     assert info.name and info.im_dir and info.im_ext.startswith(".")
     assert math.isfinite(info.frame_rate) and info.frame_rate > 0
@@ -471,7 +472,7 @@ def _arbitrary_files(content: bytes, seq_length: int | None,
                 _assert_names_file(outcome, path, content)
             else:
                 _assert_reference(outcome, kind, content)
-        info = _outcome(mot.read_seqinfo, path)
+        info = _outcome(read_seqinfo, path)
     if isinstance(info, MotFormatError):
         _assert_names_file(info, path, content)
     else:
@@ -495,7 +496,7 @@ class Ini:
     (another section before or after it, BOM, line ends)."""
 
     entries: list[Entry]
-    info: mot.SeqInfo
+    info: SeqInfo
     other: list[str]
     other_first: bool
     bom: bool
@@ -533,8 +534,8 @@ def inis(draw: st.DrawFn) -> Ini:
     if draw(st.booleans()):
         other = ["[Other]"] + [f"{key}={draw(st.sampled_from(['1', 'abc', '-5', '']))}"
                                for key in SEQINFO_KEYS if draw(st.booleans())]
-    info = mot.SeqInfo(name, im_dir, rate, sizes["seqLength"], sizes["imWidth"],
-                       sizes["imHeight"], ext if ext.startswith(".") else "." + ext)
+    info = SeqInfo(name, im_dir, rate, sizes["seqLength"], sizes["imWidth"],
+                   sizes["imHeight"], ext if ext.startswith(".") else "." + ext)
     return Ini(entries, info, other, draw(st.booleans()), draw(st.booleans()),
                draw(st.sampled_from(["\n", "\r\n"])), draw(st.booleans()))
 
@@ -566,7 +567,7 @@ class IniCase:
     bad_entry: int | None = None
     line_known: bool = True
     message: str = ""
-    expected: mot.SeqInfo | None = None
+    expected: SeqInfo | None = None
 
 
 BAD_SIZES = ["three", "1.5", "0", "-5", "-0", "nan", "inf", "1e999", "0x10", "2 3"]
@@ -657,7 +658,7 @@ def _seqinfo_files(name: str, data: st.DataObject) -> None:
     content, lines = render_ini(ini, case.entries, case.header)
     with tempfile.TemporaryDirectory() as folder:
         path = _write(folder, "seqinfo.ini", content)
-        outcome = _outcome(mot.read_seqinfo, path)
+        outcome = _outcome(read_seqinfo, path)
     if isinstance(outcome, MotFormatError):
         assert case.verdict != "accept", f"{name} must parse, got: {outcome}"
         _assert_names_file(outcome, path, content)
@@ -713,7 +714,7 @@ def _seqinfo_whole_numbers(key: str, value: int) -> None:
                         for line in SEQINFO_LINES).encode()
     with tempfile.TemporaryDirectory() as folder:
         path = _write(folder, "seqinfo.ini", content)
-        outcome = _outcome(mot.read_seqinfo, path)
+        outcome = _outcome(read_seqinfo, path)
     if isinstance(outcome, MotFormatError):
         _assert_names_file(outcome, path, content)
     else:

@@ -2,7 +2,9 @@
 
 A second run of tests/config.small.yaml is killed (SIGKILL, the whole process group: a
 crash, not a polite stop) while the embedding trains, then resumed; everything it ends with
-must equal, byte for byte, what an uninterrupted run produced.
+must equal, byte for byte, what an uninterrupted run produced. Both runs are fp32 (the
+small config turns bf16 off for the embedding, the heads and the tracker), so this is also
+the check that two runs of one config and seed give identical artifacts.
 """
 
 from __future__ import annotations
@@ -65,6 +67,9 @@ def test_a_crash_mid_training_resumes_to_the_same_artifacts(small_run, tmp_path)
     run_snakemake(tmp_path, "--unlock", *config)
     resumed = run_snakemake(tmp_path, "all", *config, "--rerun-incomplete")
     assert "train_embedding" in resumed.stdout + resumed.stderr
+    import yaml
+    small = yaml.safe_load(SMALL_CONFIG.read_text())
+    assert [small[k]["bf16"] for k in ("embedding", "head", "tracker")] == [False] * 3
     first, second = content_hashes(small_run / "results"), content_hashes(tmp_path / "results")
     assert len(first) > 60
     assert sorted(first) == sorted(second)

@@ -10,16 +10,16 @@ import json
 
 import pytest
 
-from msdoas.config import load_config, load_schema, settings_from_section
+from msdoas.config import load_config, settings_from_section
 from msdoas.crops import CropSettings
-from msdoas.embedding import InferenceSettings, TrainSettings
+from msdoas.embedding.inference import InferenceSettings
+from msdoas.embedding.training import TrainSettings
 from msdoas.errors import ConfigError
-from msdoas.head import HeadSettings
+from msdoas.head.training import HeadSettings
 from msdoas.settings import HEAD_SEED_STRIDE, STAGES, head_seed, settings_json, stage_settings
 from msdoas.splits import SplitSettings
-from msdoas.tracking import VARIANTS
 from msdoas.tracking.interpolation import InterpolationSettings
-from msdoas.tracking.tracker import TrackerSettings
+from msdoas.tracking.settings import TrackerSettings
 from msdoas.tracklets import TrackletSettings
 from msdoas.tuning import TuneSettings
 
@@ -198,9 +198,3 @@ def test_unknown_stage_and_strict_settings(config):
     assert settings_from_section(CropSettings, {"classes": [1, 7]}) == CropSettings(
         classes=(1, 7))
     assert settings_from_section(SplitSettings, {}) == SplitSettings()
-
-
-def test_the_schemas_tracker_variants_are_the_trackers():
-    schema = load_schema()
-    variants = schema["properties"]["tracker"]["properties"]["variants"]
-    assert set(variants["items"]["enum"]) == set(VARIANTS)

@@ -10,8 +10,9 @@ import pandas as pd
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from msdoas import mot
 from msdoas.errors import ConfigError
+from msdoas.mot.formats import DISTRACTOR, PEDESTRIAN, STATIC_PERSON
+from msdoas.mot.sequences import discover_sequences, unique_sequences
 from msdoas.synth import SynthSettings, build_world, generate_sequence, plan_sequences
 from msdoas.synth.appearance import make_lookalike, sample_appearance
 from msdoas.synth.render import Sprite, compose, draw_person, place, visible_box
@@ -44,10 +45,10 @@ def test_default_plan_is_mot17_like():
 
 def test_layout_is_motchallenge_and_readers_accept_it(small_synth):
     root, settings, plans, stats = small_synth
-    found = mot.discover_sequences(root)
+    found = discover_sequences(root)
     assert sorted(s.name for s in found) == sorted(
         f"{p.name}-{d}" for p in plans for d in settings.detectors)
-    unique = mot.unique_sequences(found)
+    unique = unique_sequences(found)
     assert sorted(s.name for s in unique) == sorted(f"{p.name}-FRCNN" for p in plans)
     for seq in found:
         seq.check_images()
@@ -55,8 +56,8 @@ def test_layout_is_motchallenge_and_readers_accept_it(small_synth):
         assert seq.info.seq_length == 60 and (seq.info.im_width, seq.info.im_height) == (640, 360)
         assert len(gt) > 200 and len(det) > 100
         assert gt["visibility"].between(0, 1).all() and (gt["visibility"] < 0.9).any()
-        assert set(gt.loc[gt["consider"] == 0, "class"]) <= {mot.STATIC_PERSON, mot.DISTRACTOR}
-        assert set(gt.loc[gt["consider"] == 1, "class"]) == {mot.PEDESTRIAN}
+        assert set(gt.loc[gt["consider"] == 0, "class"]) <= {STATIC_PERSON, DISTRACTOR}
+        assert set(gt.loc[gt["consider"] == 1, "class"]) == {PEDESTRIAN}
     # The detector copies share image files (hard links) and gt; their det.txt differ.
     copies = [s for s in found if s.base == plans[0].name]
     first = copies[0].image_path(1)
@@ -147,7 +148,7 @@ def test_detector_recall_orders_sdp_over_frcnn_over_dpm(small_synth):
     root = small_synth[0]
     recall = {}
     for det in ("DPM", "FRCNN", "SDP"):
-        recalls = [_recall(s.read_gt(), s.read_det()) for s in mot.discover_sequences(root)
+        recalls = [_recall(s.read_gt(), s.read_det()) for s in discover_sequences(root)
                    if s.detector == det]
         recall[det] = float(np.mean(recalls))
     assert recall["SDP"] > recall["FRCNN"] > recall["DPM"] > 0.1, recall

@@ -10,9 +10,10 @@ import pandas as pd
 import pytest
 import yaml
 
-from msdoas import mot
 from msdoas.config import load_config, validate_config
 from msdoas.errors import MsdoasError
+from msdoas.mot.formats import SeqInfo, write_seqinfo
+from msdoas.mot.sequences import Sequence
 from msdoas.tuning import TuneSettings, _descend, tune_tracker, tuning_table
 
 
@@ -54,13 +55,13 @@ def test_a_gain_within_min_gain_is_noise_and_moves_nothing():
     assert _descend(scores, {"a": 0}, {"a": [1, 2]}, 2, min_gain=0.001)[1] == {"a": 2}
 
 
-def _walk_sequence(root, name: str = "WALK") -> "mot.Sequence":
+def _walk_sequence(root, name: str = "WALK") -> "Sequence":
     """Two people crossing, with gt and det (the det misses one of them for 3 frames)."""
     folder = root / name
     (folder / "det").mkdir(parents=True)
     (folder / "gt").mkdir()
-    mot.write_seqinfo(folder / "seqinfo.ini", mot.SeqInfo(name, "img1", 25, 40, 640, 480,
-                                                          ".jpg"))
+    write_seqinfo(folder / "seqinfo.ini", SeqInfo(name, "img1", 25, 40, 640, 480,
+                                                  ".jpg"))
     gt, det = [], []
     for f in range(1, 41):
         for ident, (x0, vx) in enumerate([(50, 6), (400, -5)], start=1):

@@ -8,6 +8,7 @@ import tempfile
 from pathlib import Path
 
 import pandas as pd
+import pytest
 import yaml
 
 from conftest import PROJECT, REAL_DATA, SMALL_CONFIG, run_snakemake
@@ -27,17 +28,50 @@ def job_counts(output: str) -> dict[str, int]:
     return counts
 
 
-def test_default_dry_run_plans_one_job_per_sequence(tmp_path):
-    out = snakemake(tmp_path, "-n", "all")
-    counts = job_counts(out.stdout)
-    assert counts == {"synth_sequence": 14, "preview": 2, "crops": 14, "identity_split": 1,
-                      "train_embedding": 1, "embed_features": 14, "tracklets": 15,
-                      "tracklet_summary": 1, "train_head": 5, "train_reference_head": 2,
-                      "evaluate_head": 7, "evaluate_single_shot": 1, "tables": 1,
-                      "roc_figures": 1, "embed_detections": 7, "track": 63, "interpolate": 21,
-                      "mot_metrics": 4, "mot_comparison": 1, "trackeval_export": 1,
-                      "tracking_overlay": 1, "benchmark_table": 1,
-                      "all": 1}, out.stdout[-2000:]
+@pytest.fixture(scope="module")
+def default_plan(tmp_path_factory) -> tuple[dict[str, int], dict]:
+    """The job counts of ``snakemake -n all`` on the default config, and that config."""
+    from msdoas.config import load_config
+    out = snakemake(tmp_path_factory.mktemp("plan"), "-n", "all")
+    return job_counts(out.stdout), load_config()
+
+
+def test_the_data_stages_plan_one_job_per_sequence(default_plan):
+    counts, config = default_plan
+    sequences = config["synth"]["train_sequences"] + config["synth"]["test_sequences"]
+    assert counts["synth_sequence"] == sequences  # val/ only for tune
+    assert counts["crops"] == counts["embed_features"] == sequences  # one detector copy each
+    assert counts["preview"] == config["preview"]["sequences"]
+    assert counts["identity_split"] == counts["train_embedding"] == 1
+
+
+def test_the_tracklet_and_head_stages_plan_one_job_per_set_and_model(default_plan):
+    counts, _ = default_plan
+    assert counts["tracklets"] == 15 and counts["tracklet_summary"] == 1  # TR, VAL, TS x 5
+    assert counts["train_head"] == 5 and counts["train_reference_head"] == 2
+    # one evaluation job per model (5 heads, 2 reference heads) on all five test sets
+    assert counts["evaluate_head"] == 7 and counts["evaluate_single_shot"] == 1
+    assert counts["tables"] == counts["roc_figures"] == 1
+
+
+def test_the_tracking_stages_plan_one_job_per_tracked_copy_and_variant(default_plan):
+    counts, config = default_plan
+    copies = config["synth"]["test_sequences"] * len(config["synth"]["detectors"])
+    variants = config["tracker"]["variants"]
+    offline = [v for v in config["interpolation"]["variants"] if v in variants]
+    assert counts["embed_detections"] == config["synth"]["test_sequences"]  # copies at once
+    assert counts["track"] == copies * len(variants)
+    assert counts["interpolate"] == copies * len(offline)
+    assert counts["tracking_overlay"] == 1
+
+
+def test_the_scoring_stages_plan_one_job_per_reported_variant(default_plan):
+    counts, config = default_plan
+    reported = len(config["tracker"]["variants"]) + len(config["interpolation"]["variants"])
+    assert counts["mot_metrics"] == reported
+    assert counts["mot_comparison"] == counts["trackeval_export"] == 1
+    assert "submission" not in counts  # every synthetic test sequence has gt
+    assert counts["benchmark_table"] == counts["all"] == 1
 
 
 def test_tune_tracks_only_the_validation_sequences(tmp_path):
@@ -251,12 +285,12 @@ def test_code_edits_rerun_what_runs_the_edited_module(small_run):
     assert dry_run_with_edited("tracking/tracker", "\n# a comment\n") == {}
     assert dry_run_with_edited("tracking/tracker", "\nEDITED = True\n") == {
         "track": 9, "interpolate": 3, "mot_metrics": 4, **tracking}
-    # boxes.py (IoU) is read by the tracker and the metrics; metrics.py by the metrics only.
+    # boxes.py (IoU) is read by the tracker and the metrics; metrics/scoring.py by the
+    # metrics only (the TrackEval export does not score).
     assert dry_run_with_edited("boxes", "\nEDITED = True\n") == {
         "track": 9, "interpolate": 3, "mot_metrics": 4, **tracking}
-    assert dry_run_with_edited("metrics", "\nEDITED = True\n") == {
-        "mot_metrics": 4, "mot_comparison": 1, "trackeval_export": 1, "benchmark_table": 1,
-        "all": 1}
+    assert dry_run_with_edited("metrics/scoring", "\nEDITED = True\n") == {
+        "mot_metrics": 4, "mot_comparison": 1, "benchmark_table": 1, "all": 1}
     # tracklets.py: the sets, the heads that learn from them and their evaluations; the
     # trackers only through the retrained head.
     assert dry_run_with_edited("tracklets", "\nEDITED = True\n") == {
@@ -312,6 +346,75 @@ def test_nested_command_line_overrides_reach_the_jobs(tmp_path):
         "tracker"]["variant_settings"]["msdoas"]["appearance_weight"]
     assert '"max_age": 12' in quoted.stdout
     assert f'"appearance_weight": {weight}' in quoted.stdout
+
+
+def _track_settings(output: str, variant: str) -> dict:
+    """The --settings JSON of the dry-run track job of ``variant`` (``-p`` output)."""
+    import json
+    import shlex
+    for line in output.splitlines():
+        if "msdoas track " in line and f"--variant {variant} " in line:
+            words = shlex.split(line.strip())
+            return json.loads(words[words.index("--settings") + 1])
+    raise AssertionError(f"no {variant} track job in:\n{output[-2000:]}")
+
+
+@pytest.mark.parametrize("given", ["tracker={appearance_weight: 0.55}",
+                                   'tracker={"appearance_weight": 0.55}'])
+def test_a_shared_command_line_value_is_never_shadowed_by_variant_settings(tmp_path, given):
+    """config.yaml's variant_settings set msdoas's and ssdoas's appearance_weight; a shared
+    value given on the command line (YAML or JSON quoting) acts on both, and says so."""
+    targets = [f"results/tracking/{v}/SYN-08-FRCNN.txt" for v in ("msdoas", "ssdoas")]
+    out = snakemake(tmp_path, "-n", "-p", *targets, "--config", given)
+    for variant in ("msdoas", "ssdoas"):
+        assert _track_settings(out.stdout, variant)["appearance_weight"] == 0.55
+    assert "tracker.appearance_weight: 0.55 (given) applies to msdoas too" in out.stderr
+    own = snakemake(tmp_path, "-n", "-p", *targets, "--config", given[:-1] +
+                    ", variant_settings: {msdoas: {appearance_weight: 0.45}}}")
+    assert _track_settings(own.stdout, "msdoas")["appearance_weight"] == 0.45
+    assert _track_settings(own.stdout, "ssdoas")["appearance_weight"] == 0.55
+
+
+def _tiny_real_root(root: Path, frames: int = 8) -> Path:
+    """A MOTChallenge root as downloaded, ``train/TINY-01`` only (blank frames, two people)."""
+    import cv2
+    import numpy as np
+    folder = root / "train" / "TINY-01"
+    (folder / "img1").mkdir(parents=True)
+    (folder / "gt").mkdir()
+    (folder / "det").mkdir()
+    (folder / "seqinfo.ini").write_text(
+        "[Sequence]\nname=TINY-01\nimDir=img1\nframeRate=10\n"
+        f"seqLength={frames}\nimWidth=160\nimHeight=120\nimExt=.jpg\n")
+    for frame in range(1, frames + 1):
+        cv2.imwrite(str(folder / "img1" / f"{frame:06d}.jpg"), np.zeros((120, 160, 3), np.uint8))
+    rows = [(f, i, 10 + 60 * i + f, 20, 30, 60) for f in range(1, frames + 1) for i in (1, 2)]
+    (folder / "gt" / "gt.txt").write_text(
+        "".join(f"{f},{i},{x},{y},{w},{h},1,1,1.0\n" for f, i, x, y, w, h in rows))
+    (folder / "det" / "det.txt").write_text(
+        "".join(f"{f},-1,{x},{y},{w},{h},0.9\n" for f, _, x, y, w, h in rows))
+    return root
+
+
+def test_a_bad_input_line_and_its_fix_reach_the_console(tmp_path):
+    """A corrupted gt.txt line fails its job; the console (not only the job's log) shows
+    the reader's ``file:line: problem. Fix: ...`` line (profiles/default: show-failed-logs)."""
+    root = _tiny_real_root(tmp_path / "MOT")
+    gt = root / "train" / "TINY-01" / "gt" / "gt.txt"
+    lines = gt.read_text().splitlines()
+    fields = lines[4].split(",")
+    fields[2] = "abc"
+    lines[4] = ",".join(fields)
+    gt.write_text("\n".join(lines) + "\n")
+    config = tmp_path / "real.yaml"
+    config.write_text(yaml.safe_dump({"dataset": {"root": str(root), "splits": ["train"]}}))
+    out = snakemake(tmp_path, "results/crops/TINY-01.parquet", "--configfile", str(config),
+                    check=False)
+    console = out.stdout + out.stderr
+    assert out.returncode != 0
+    problem = re.search(r"gt\.txt:5: column 3 \(x\) is 'abc', not a number\. Fix: .+", console)
+    assert problem, console[-3000:]
+    assert str(gt) in console
 
 
 def test_paths_with_spaces_and_quotes_run(tmp_path, real_root):

@@ -23,7 +23,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from msdoas import mot
+from msdoas.mot.formats import GT_COLUMNS, SeqInfo, write_det, write_gt, write_seqinfo
+from msdoas.mot.sequences import preferred_detector
 from msdoas.synth.detectors import PROFILES, detect
 from msdoas.synth.render import (compose, draw_occluder, draw_person, place,
                                  render_background, visible_box)
@@ -208,7 +209,7 @@ def _render(plan: SequencePlan, settings: SynthSettings, seed: int, camera: Came
         if not ok:  # pragma: no cover - OpenCV failure
             raise RuntimeError(f"JPEG encoding failed for frame {frame_number}")
         (staging_images / f"{frame_number:06d}.jpg").write_bytes(encoded.tobytes())
-    gt = pd.DataFrame(gt_rows, columns=mot.GT_COLUMNS)
+    gt = pd.DataFrame(gt_rows, columns=GT_COLUMNS)
     objects = pd.DataFrame(object_rows, columns=[
         "frame", "id", "left", "top", "right", "bottom", "vis_left", "vis_top", "vis_right",
         "vis_bottom", "visibility"])
@@ -227,7 +228,7 @@ def generate_sequence(plan: SequencePlan, settings: SynthSettings, seed: int,
     try:
         copies = list(settings.detectors)
         names = {d: f"{plan.name}-{d}" for d in copies}
-        primary = mot.preferred_detector(copies)
+        primary = preferred_detector(copies)
         image_dir = staging / names[primary] / "img1"
         image_dir.mkdir(parents=True)
         gt, objects = _render(plan, settings, seed, camera, entities, image_dir, progress)
@@ -244,12 +245,12 @@ def generate_sequence(plan: SequencePlan, settings: SynthSettings, seed: int,
                         shutil.copyfile(image, target)
             (folder / "gt").mkdir()
             (folder / "det").mkdir()
-            mot.write_gt(folder / "gt" / "gt.txt", gt)
+            write_gt(folder / "gt" / "gt.txt", gt)
             det_rng = _sequence_rng(seed, plan.index, 10 + k)
             det = detect(objects, camera, plan.frames, PROFILES[detector], det_rng)
-            mot.write_det(folder / "det" / "det.txt", det)
+            write_det(folder / "det" / "det.txt", det)
             counts[detector] = len(det)
-            mot.write_seqinfo(folder / "seqinfo.ini", mot.SeqInfo(
+            write_seqinfo(folder / "seqinfo.ini", SeqInfo(
                 name=names[detector], im_dir="img1", frame_rate=plan.fps,
                 seq_length=plan.frames, im_width=plan.width, im_height=plan.height,
                 im_ext=".jpg"))

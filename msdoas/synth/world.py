@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msdoas.mot import DISTRACTOR, PEDESTRIAN, STATIC_PERSON
+from msdoas.mot.formats import DISTRACTOR, PEDESTRIAN, STATIC_PERSON
 from msdoas.synth.appearance import (Appearance, make_lookalike, mannequin_appearance,
                                      sample_appearance)
 from msdoas.synth.render import OCCLUDER_KINDS, OccluderStyle

@@ -26,15 +26,15 @@ import numpy as np
 from msdoas.doas import (coherence_from_squared, evidence_from_squared,
                          history_coherence_from_squared, single_shot_doas_matrix)
 from msdoas.tracking.state import RowArrays
+from msdoas.tracking.variants import MOTION, MULTI_SHOT, NEEDS, SINGLE_SHOT, needs_of
 
-MOTION, SINGLE_SHOT, MULTI_SHOT = "motion", "ssdoas", "msdoas"
-VARIANTS = (MULTI_SHOT, SINGLE_SHOT, MOTION)  # the tracker variants, default first
 
 
 class MotionOnly:
-    """No appearance: the first stage's cost is 1 - IoU."""
+    """No appearance: the first stage's cost is 1 - IoU. What each strategy needs is
+    declared in :data:`msdoas.tracking.variants.NEEDS`, which it reads."""
 
-    uses_features = False
+    uses_features = NEEDS[MOTION].features
 
     def begin_frame(self, features: np.ndarray | None) -> None:
         pass
@@ -62,7 +62,7 @@ def _feature_rows(features: np.ndarray | None) -> np.ndarray:
 class SingleShot(MotionOnly):
     """Single-shot DoAS of each track's latest feature against each detection feature."""
 
-    uses_features = True
+    uses_features = NEEDS[SINGLE_SHOT].features
 
     def __init__(self) -> None:
         self.latest = np.zeros((0, 0), np.float32)  # (A, D): the first births set D
@@ -117,7 +117,7 @@ class MultiShot(MotionOnly):
     """MS-DoAS of each mature track's last T features (the head's LSTM and contrast layer)
     against each detection; the single-shot DoAS for young tracks."""
 
-    uses_features = True
+    uses_features = NEEDS[MULTI_SHOT].features
 
     def __init__(self, head, memory: int, bf16: bool = False) -> None:
         self.features = np.zeros((0, 0), np.float32)
@@ -233,7 +233,7 @@ class MultiShot(MotionOnly):
             self.memory = self.memory.select(keep)
 
 
-STRATEGIES = {MOTION: MotionOnly, SINGLE_SHOT: SingleShot, MULTI_SHOT: MultiShot}
+STRATEGIES = {MULTI_SHOT: MultiShot, SINGLE_SHOT: SingleShot, MOTION: MotionOnly}
 
 
 def make_appearance(variant: str, head=None, memory: int = 15, bf16: str | bool = "auto"):
@@ -242,14 +242,14 @@ def make_appearance(variant: str, head=None, memory: int = 15, bf16: str | bool 
     ``bf16`` (auto, true, false): the head's LSTM over every track is most of a frame's
     work; in bf16 it runs 2.5x faster (AMX). The projection and the contrast stay fp32.
     """
-    if variant not in STRATEGIES:
-        raise ValueError(f"tracker variant must be one of {VARIANTS}, not {variant!r}")
-    if variant != MULTI_SHOT:
-        return STRATEGIES[variant]()
+    needs = needs_of(variant)  # an unknown variant: an error naming them
+    strategy = STRATEGIES[variant]
+    if not needs.head:
+        return strategy()
     if head is None:
         raise ValueError("the msdoas variant needs a trained MS-DoAS head")
     import torch
 
     from msdoas.modelio import fast_float_mode, use_bf16
     fast_float_mode()
-    return MultiShot(head, memory, use_bf16(bf16, torch.device("cpu")))
+    return strategy(head, memory, use_bf16(bf16, torch.device("cpu")))

@@ -1,12 +1,13 @@
 """The MS-DoAS head at tracking time: its weights split and laid out once, each frame's
-maths on NumPy arrays in a handful of calls (the training module is :mod:`msdoas.head`)."""
+maths on NumPy arrays in a handful of calls (the training module is
+:mod:`msdoas.head.training`)."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from msdoas.head import MSDoASHead
+from msdoas.head.model import MSDoASHead
 
 
 class HeadInference:

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from msdoas import mot
 from msdoas.config import StageSettings
+from msdoas.mot.formats import read_results, write_results
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +40,10 @@ class InterpolationSettings(StageSettings):
 
 
 def interpolate_gaps(results: pd.DataFrame, max_gap: int) -> pd.DataFrame:
-    """``results`` (``mot.RESULT_COLUMNS``) plus, for every track, boxes in each run of at
-    most ``max_gap`` frames it skips between two reported frames: x, y, w, h linear in the
-    frame number, the score of the box before the gap. Sorted by frame, then id."""
+    """``results`` (``msdoas.mot.formats.RESULT_COLUMNS``) plus, for every track, boxes in
+    each run of at most ``max_gap`` frames it skips between two reported frames: x, y, w, h
+    linear in the frame number, the score of the box before the gap. Sorted by frame, then
+    id."""
     rows = results.sort_values(["id", "frame"], kind="stable").reset_index(drop=True)
     frame = rows["frame"].to_numpy(np.int64)
     same_track = rows["id"].to_numpy()[1:] == rows["id"].to_numpy()[:-1]
@@ -69,9 +70,9 @@ def interpolate_gaps(results: pd.DataFrame, max_gap: int) -> pd.DataFrame:
 def interpolate_job(results: Path, out: Path, settings: InterpolationSettings
                     ) -> pd.DataFrame:
     """Stage interpolate: one sequence's track file with its gaps filled (module doc)."""
-    table = mot.read_results(results)
+    table = read_results(results)
     filled = interpolate_gaps(table, settings.max_gap)
-    mot.write_results(out, filled)
+    write_results(out, filled)
     log.info("%s: %d boxes, %d filled in gaps of up to %d frames", results, len(filled),
              len(filled) - len(table), settings.max_gap)
     return filled

@@ -16,10 +16,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from msdoas import mot
 from msdoas.errors import MsdoasError
-from msdoas.tracking.appearance import MOTION, MULTI_SHOT
-from msdoas.tracking.tracker import Tracker, TrackerSettings
+from msdoas.mot.formats import write_results
+from msdoas.mot.sequences import FrameRange, Sequence, load_sequence
+from msdoas.tracking.variants import needs_of
+from msdoas.tracking.settings import TrackerSettings
+from msdoas.tracking.tracker import Tracker
 
 log = logging.getLogger(__name__)
 
@@ -64,8 +66,8 @@ def track_detections(tracker: Tracker, det: pd.DataFrame, features: np.ndarray |
                          "score": shown_scores})
 
 
-def tracked_rows(det: pd.DataFrame, low_score: float, frames: mot.FrameRange | None,
-                 seq_length: int) -> tuple[np.ndarray, mot.FrameRange]:
+def tracked_rows(det: pd.DataFrame, low_score: float, frames: FrameRange | None,
+                 seq_length: int) -> tuple[np.ndarray, FrameRange]:
     """The det rows a tracking run sees (score >= ``low_score``, inside ``frames``) as a
     mask, and the frame range it runs over (all of the sequence for None)."""
     first, last = frames or (1, seq_length)
@@ -74,7 +76,7 @@ def tracked_rows(det: pd.DataFrame, low_score: float, frames: mot.FrameRange | N
             (first, last))
 
 
-def _kept_features(seq: mot.Sequence, det: pd.DataFrame, keep: np.ndarray,
+def _kept_features(seq: Sequence, det: pd.DataFrame, keep: np.ndarray,
                    features_file: Path | None, embed_here: EmbedHere | None,
                    progress: bool) -> np.ndarray:
     """Features of the detections ``keep`` of ``det``: read, or embedded here."""
@@ -85,7 +87,9 @@ def _kept_features(seq: mot.Sequence, det: pd.DataFrame, keep: np.ndarray,
         raise MsdoasError("an appearance tracker needs --detections (features from "
                           "embed-detections) or --embedding (a model file)")
     from msdoas.crops import crops_by_frame
-    from msdoas.embedding import embed, load_model, resolve_device, use_bf16, use_compile
+    from msdoas.embedding.inference import embed, resolve_device, use_compile
+    from msdoas.embedding.net import load_model
+    from msdoas.modelio import use_bf16
     device = resolve_device(embed_here.device)
     kept = det[keep]  # only the detections the tracker will see, cut from det read once
     pixels = crops_by_frame(seq, kept["frame"].to_numpy(),
@@ -99,25 +103,26 @@ def _kept_features(seq: mot.Sequence, det: pd.DataFrame, keep: np.ndarray,
 def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: TrackerSettings,
                    features_file: Path | None = None, head: Path | None = None,
                    embed_here: EmbedHere | None = None, threads: int = 1,
-                   progress: bool = True, frames: mot.FrameRange | None = None
+                   progress: bool = True, frames: FrameRange | None = None
                    ) -> pd.DataFrame:
     """Track one sequence folder with one variant and write ``out`` (MOTChallenge results);
     ``frames``: only those (the tracked half of the half protocol), frame numbers kept."""
     started = time.perf_counter()
-    seq = mot.load_sequence(sequence_dir)
+    seq = load_sequence(sequence_dir)
     det = seq.read_det()
     keep, (first, last) = tracked_rows(det, settings.low_score, frames, seq.info.seq_length)
+    needs = needs_of(variant)
     features = None
-    if variant != MOTION:
+    if needs.features:
         features = _kept_features(seq, det, keep, features_file, embed_here, progress)
     det = det[keep].reset_index(drop=True)
     model = None
-    if variant == MULTI_SHOT:
+    if needs.head:
         if head is None:
-            raise MsdoasError("the msdoas tracker needs --head (an MS-DoAS head file)")
+            raise MsdoasError(f"the {variant} tracker needs --head (an MS-DoAS head file)")
         import torch
 
-        from msdoas.head import load_head
+        from msdoas.head.model import load_head
         torch.set_num_threads(max(1, threads))
         model = load_head(head)
     embedded = time.perf_counter()
@@ -125,7 +130,7 @@ def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: Tracke
     results = track_detections(tracker, det, features, last, progress=progress,
                                desc=f"{variant} {seq.name}")
     done = time.perf_counter()
-    mot.write_results(out, results)
+    write_results(out, results)
     # The frames before ``first`` have no detections: no tracks, next to no time.
     log.info("%s %s: %d frames, %d detections, %d result boxes, %d tracks; association "
              "%.0f frames/s (%.1f s before it)", variant, seq.name, last - first + 1,

@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from msdoas.boxes import xyah_to_xywh
+from msdoas.tracking.settings import TrackerSettings
 
 if TYPE_CHECKING:
     from msdoas.tracking.kalman import KalmanFilter
-    from msdoas.tracking.tracker import TrackerSettings
 
 MIN_COASTED_SIZE = 1.0  # pixels: the smallest width and height a coasted box is reported at
 
@@ -74,7 +74,7 @@ class TrackState(RowArrays):
         self.mean, self.cov = kalman.predict(self.mean, self.cov)
         return kalman.projected_cov(self.mean, self.cov)
 
-    def reported(self, settings: "TrackerSettings", coast: bool = True
+    def reported(self, settings: TrackerSettings, coast: bool = True
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R,) ids, (R, 4) x y w h boxes and (R,) scores of the confirmed tracks matched in
         this frame (their detections' boxes under ``report_box: detection``, else the Kalman
@@ -109,21 +109,21 @@ class CoastingRecord:
     bridged: int = 0  # coasted frames that a later match within coast_frames confirmed
     failed: int = 0  # confirmed tracks lost for more than coast_frames frames
 
-    def matched(self, state: TrackState, rows: np.ndarray, settings: "TrackerSettings"
+    def matched(self, state: TrackState, rows: np.ndarray, settings: TrackerSettings
                 ) -> None:
         """Tracks ``rows`` of ``state`` are matched now (before their ``since_update``
         is reset): the confirmed ones lost up to ``coast_frames`` frames bridged them."""
         lost = _confirmed_lost(state, rows)
         self.bridged += int(lost[lost <= settings.coast_frames].sum())
 
-    def missed(self, state: TrackState, rows: np.ndarray, settings: "TrackerSettings"
+    def missed(self, state: TrackState, rows: np.ndarray, settings: TrackerSettings
                ) -> None:
         """Tracks ``rows`` of ``state`` missed now (``since_update`` already counts it):
         the confirmed ones just lost longer than ``coast_frames`` failed."""
         lost = _confirmed_lost(state, rows)
         self.failed += int(np.count_nonzero(lost == settings.coast_frames + 1))
 
-    def pays(self, settings: "TrackerSettings") -> bool:
+    def pays(self, settings: TrackerSettings) -> bool:
         """Whether lost tracks are coasted now: :meth:`precision` >= coast_min_precision."""
         return self.precision(settings.coast_frames) >= settings.coast_min_precision
 

@@ -11,55 +11,18 @@ multi-shot DoAS, one object per variant).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
 
 from msdoas.boxes import iou, xyah_to_xywh, xywh_to_xyah
-from msdoas.config import StageSettings
 from msdoas.tracking.appearance import make_appearance
 from msdoas.tracking.kalman import KalmanFilter
 from msdoas.tracking.matching import (assign, association_cost, feasible_pairs,
                                       match_by_iou_among, reidentify, settled_pairs)
+from msdoas.tracking.settings import TrackerSettings
 from msdoas.tracking.state import CoastingRecord, TrackState
 
-
-@dataclass(frozen=True)
-class TrackerSettings(StageSettings):
-    """One tracking job's settings: the ``tracker`` section with the thresholds of the
-    sequence's detector resolved, and T (``tracklets.T``, the features a track keeps)."""
-
-    high_score: float = 0.5
-    low_score: float = 0.1
-    appearance_weight: float = 0.6
-    max_cost: float = 0.7
-    min_iou: float = 0.1
-    iou_threshold: float = 0.5
-    min_hits: int = 3
-    confirm_first_frame: bool = False
-    tentative_iou: float = 0.3
-    max_age: int = 30
-    gating: bool = True
-    report_box: str = "detection"
-    coast_frames: int = 5
-    coast_min_hits: int = 0
-    coast_min_precision: float = 0.5
-    reid: bool = True
-    reid_similarity: float = 0.9
-    reid_radius: float = 2.0
-    bf16: str | bool = "auto"
-    memory: int = 15
-
-    def __post_init__(self) -> None:
-        if self.report_box not in REPORT_BOXES:
-            raise ValueError(f"report_box must be one of {REPORT_BOXES}, not "
-                             f"{self.report_box!r}")
-
-
-#: what a matched track reports: its matched detection's box, or the Kalman-corrected box
-#: (which lags a detection it was matched to at a low IoU: half of the FP on validation)
-REPORT_BOXES = ("detection", "kalman")
 NONE = np.zeros(0, np.intp)  # no rows (read only)
 NONE.flags.writeable = False
 
@@ -68,7 +31,7 @@ NONE.flags.writeable = False
 def _check_frame(boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The frame's (N, 4) boxes and (N,) scores as float arrays; refuse a frame the tracker
-    cannot take (mot.read_det names the file and line)."""
+    cannot take (msdoas.mot.formats.read_det names the file and line)."""
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     scores = np.asarray(scores, np.float64).reshape(-1)
     if features is not None and features.shape[0] != len(boxes):
@@ -81,7 +44,8 @@ def _check_frame(boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | N
     raise ValueError(f"detection {int(np.argmax(bad))} of this frame has a box "
                      f"{boxes[np.argmax(bad)].tolist()} / score that is not finite or "
                      "not positive in size (or boxes and scores differ in length); "
-                     "mot.read_det rejects such lines with their file and line")
+                     "msdoas.mot.formats.read_det rejects such lines with their file "
+                     "and line")
 
 
 class Tracker:
@@ -107,7 +71,8 @@ class Tracker:
 
     def step(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`update` as arrays: (R,) ids, (R, 4) boxes and (R,) scores."""
+        """:meth:`update` as arrays: (R,) ids, (R, 4) boxes and (R,) scores. Its numbered
+        steps are the tracker's steps as the README and docs cite them ("step 5")."""
         s = self.settings
         boxes, scores = _check_frame(boxes, scores,
                                      features if self.appearance.uses_features else None)

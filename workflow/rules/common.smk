@@ -1,7 +1,11 @@
-# Shared lookups for the rules: the dataset's sequences, decided from the config alone.
+# Shared lookups for the rules: the dataset's sequences, decided from the config alone, and
+# the rules' input functions (they read the stage files' tables, e.g. TRACKED, when called).
+import shlex
+
 from msdoas import pipeline
 from msdoas.provenance import code_version
 from msdoas.settings import head_seed, settings_json
+from msdoas.tracking.variants import needs_of
 
 SEQUENCES = pipeline.sequences(config)
 UNIQUE_SEQUENCES = pipeline.unique_sequences(config)
@@ -24,6 +28,17 @@ wildcard_constraints:
     base=r"SYN-\d+",
 
 
+def synth_copies(*parts):
+    """One generated sequence's file ``parts`` in each detector copy (split, base wildcards)."""
+    return expand(os.path.join(SYNTH_ROOT, "{{split}}", "{{base}}-{det}", *parts),
+                  det=DETECTORS)
+
+
+def synth_root_of(seqinfo):
+    """The dataset root of a generated copy's seqinfo.ini (<root>/<split>/<seq>/...)."""
+    return os.path.dirname(os.path.dirname(os.path.dirname(seqinfo)))
+
+
 def test_set_paths(indices):
     """The tracklet files of the test sets TS<j>, j in ``indices``."""
     return expand("results/tracklets/TS{j}.parquet", j=indices)
@@ -35,3 +50,57 @@ def evaluate_shell(model):
     return (f"python -m msdoas evaluate --threads {{threads}} --model {model}"
             " --tracklets {input.tracklets:q} --features {input.features:q} --out {output:q}"
             " 2> {log:q}")
+
+
+def preview_inputs(wildcards):
+    """The sequence's gt, or its detections where it has none (a MOT17 test sequence)."""
+    ref = SEQUENCE_BY_NAME[wildcards.seq]
+    return {"seqinfo": ref.seqinfo, "boxes": ref.gt if ref.has_gt else ref.det}
+
+
+def tracking_inputs(wildcards):
+    """What the variant needs (msdoas.tracking.variants): features, a head."""
+    needs = needs_of(wildcards.variant)
+    inputs = {}
+    if needs.features:
+        inputs["detections"] = f"results/detections/{TRACKED[wildcards.seq].base}"
+    if needs.head:
+        inputs["head"] = TRACKING_HEAD
+    return inputs
+
+
+def tracking_options(wildcards, input):
+    options = []
+    if "detections" in input.keys():
+        options.append(f"--detections {shlex.quote(f'{input.detections}/{wildcards.seq}.parquet')}")
+    if "head" in input.keys():
+        options.append(f"--head {shlex.quote(str(input.head))}")
+    return " ".join(options)
+
+
+def tuning_inputs(wildcards):
+    """The validation sequences, and what the variant needs (msdoas.tracking.variants)."""
+    if not VALIDATION_SEQUENCES:
+        raise ValueError("tune: no validation sequences: the synthetic default has them in "
+                         "val/ (synth.val_sequences), the half protocol in the train "
+                         "sequences' learning halves; this dataset has neither")
+    inputs = {"seqinfo": [ref.seqinfo for ref in VALIDATION_SEQUENCES],
+              "gt": [ref.gt for ref in VALIDATION_SEQUENCES]}
+    needs = needs_of(wildcards.variant)
+    if needs.features:
+        inputs["detections"] = sorted({f"results/detections/{ref.base}"
+                                       for ref in VALIDATION_SEQUENCES})
+    if needs.head:
+        inputs["head"] = TRACKING_HEAD
+    return inputs
+
+
+def tuning_options(wildcards, input):
+    options = []
+    if "detections" in input.keys():
+        files = [f"results/detections/{ref.base}/{ref.name}.parquet"
+                 for ref in VALIDATION_SEQUENCES]
+        options.append("--detections " + " ".join(shlex.quote(f) for f in files))
+    if "head" in input.keys():
+        options.append(f"--head {shlex.quote(str(input.head))}")
+    return " ".join(options)

@@ -5,15 +5,14 @@ if SYNTHETIC:
 
     rule synth_sequence:
         output:
-            seqinfo=expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/seqinfo.ini", det=DETECTORS),
-            gt=expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/gt/gt.txt", det=DETECTORS),
-            det=expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/det/det.txt", det=DETECTORS),
-            images=[directory(p) for p in expand(SYNTH_ROOT + "/{{split}}/{{base}}-{det}/img1",
-                                                 det=DETECTORS)],
+            seqinfo=synth_copies("seqinfo.ini"),
+            gt=synth_copies("gt", "gt.txt"),
+            det=synth_copies("det", "det.txt"),
+            images=[directory(p) for p in synth_copies("img1")],
         params:
             code=code_version("synth"),
             job=lambda wildcards: pipeline.synth_job(config, wildcards.base),
-            root=SYNTH_ROOT,
+            root=lambda wildcards, output: synth_root_of(output.seqinfo[0]),
         threads: 1
         resources:
             mem_mb=1500,
@@ -33,12 +32,6 @@ rule dataset:
         [ref.seqinfo for ref in DATASET_SEQUENCES],
         [ref.gt for ref in DATASET_SEQUENCES if SYNTHETIC or os.path.exists(ref.gt)],
         [ref.det for ref in DATASET_SEQUENCES if SYNTHETIC or os.path.exists(ref.det)],
-
-
-def preview_inputs(wildcards):
-    """The sequence's gt, or its detections where it has none (a MOT17 test sequence)."""
-    ref = SEQUENCE_BY_NAME[wildcards.seq]
-    return {"seqinfo": ref.seqinfo, "boxes": ref.gt if ref.has_gt else ref.det}
 
 
 rule preview:

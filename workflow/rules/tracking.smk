@@ -1,13 +1,11 @@
 # Stage 7, tracking: the detections' features (one job per sequence for all its detector
-# copies), the online tracker (variants msdoas, ssdoas, motion) on every tracked sequence
-# and detector copy, the offline variants (interpolation.variants: their gaps filled), the
-# MOTChallenge metrics per variant, their comparison, and an overlay video of one tracked
-# sequence.
+# copies), the online tracker (every variant of tracker.variants) on every tracked sequence
+# and detector copy, the offline variants (interpolation.variants: their gaps filled) and an
+# overlay video of one tracked sequence. Their scores: scoring.smk.
 
 import re
-import shlex
 
-from msdoas.mot import preferred_detector
+from msdoas.mot.sequences import preferred_detector
 from msdoas.tracking.interpolation import INTERPOLATED_SUFFIX
 
 TRACKED = {ref.name: ref for ref in pipeline.tracked_sequences(config)}
@@ -26,39 +24,11 @@ REPORTED_PATTERN = "|".join(re.escape(v) for v in REPORTED_VARIANTS)  # their {v
 TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
 OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
 OVERLAY_SEQUENCE = next((n for n, r in TRACKED.items() if r.detector == OVERLAY_DETECTOR), None)
-MOT_TABLES = expand("results/tables/mot_{variant}.csv", variant=REPORTED_VARIANTS)
-# A MOTChallenge submission of every tracked test-folder sequence without gt (each detector
-# copy), per variant: results/submission/<variant>.zip.
-SUBMITTED = [name for name, ref in TRACKED.items() if ref.split == "test" and not ref.has_gt]
-SUBMISSIONS = (expand("results/submission/{variant}.zip", variant=REPORTED_VARIANTS)
-               if SUBMITTED else [])
-TRACKING_TARGETS = []
-if TRACKED:
-    TRACKING_TARGETS = ["results/tables/mot_comparison.csv", "results/trackeval",
-                        f"results/figures/tracking_{OVERLAY_SEQUENCE}.mp4", *SUBMISSIONS]
 
 
 wildcard_constraints:
     variant="|".join(VARIANTS),  # online; the rules that take offline ones too say so
     tracked_base="|".join(re.escape(b) for b in EMBEDDED_BY_BASE) or "^$",
-
-
-def tracking_inputs(wildcards):
-    inputs = {}
-    if wildcards.variant != "motion":
-        inputs["detections"] = f"results/detections/{TRACKED[wildcards.seq].base}"
-    if wildcards.variant == "msdoas":
-        inputs["head"] = TRACKING_HEAD
-    return inputs
-
-
-def tracking_options(wildcards, input):
-    options = []
-    if "detections" in input.keys():
-        options.append(f"--detections {shlex.quote(f'{input.detections}/{wildcards.seq}.parquet')}")
-    if "head" in input.keys():
-        options.append(f"--head {shlex.quote(str(input.head))}")
-    return " ".join(options)
 
 
 rule embed_detections:
@@ -144,109 +114,6 @@ rule interpolate:
         " --out {output:q} 2> {log:q}"
 
 
-rule mot_metrics:
-    """Table 4 of the paper for one variant (online or offline): per sequence and global."""
-    wildcard_constraints:
-        variant=REPORTED_PATTERN,
-    input:
-        results=lambda w: [f"results/tracking/{w.variant}/{name}.txt" for name in TRACKED],
-        gt=[ref.gt for ref in TRACKED.values() if os.path.exists(ref.gt) or SYNTHETIC],
-    output:
-        csv=report("results/tables/mot_{variant}.csv", caption="../report/mot.rst",
-                   category="Tracking"),
-        md="results/tables/mot_{variant}.md",
-    params:
-        code=code_version("mot-metrics"),
-        dirs=[ref.path for ref in TRACKED.values()],
-        frames=[ref.frame_range for ref in TRACKED.values()],
-    threads: 1
-    resources:
-        mem_mb=2000,
-        runtime=60,
-    benchmark:
-        "results/benchmarks/mot_metrics/{variant}.tsv"
-    log:
-        "results/logs/tracking/metrics_{variant}.log",
-    shell:
-        "python -m msdoas mot-metrics --threads {threads} --results {input.results:q} --sequence-dirs {params.dirs:q}"
-        " --frame-ranges {params.frames}"
-        " --title 'Tracker {wildcards.variant}' --out-csv {output.csv:q} --out-md {output.md:q}"
-        " 2> {log:q}"
-
-
-rule trackeval_export:
-    """The tracked sequences' gt and every variant's results in TrackEval's layout, to
-    rerun TrackEval's own script on them (README: Tracking)."""
-    input:
-        results=[f"results/tracking/{v}/{name}.txt" for v in REPORTED_VARIANTS
-                 for name in TRACKED],
-        gt=[ref.gt for ref in TRACKED.values() if os.path.exists(ref.gt) or SYNTHETIC],
-    output:
-        directory("results/trackeval"),
-    params:
-        code=code_version("trackeval-export"),
-        variants=REPORTED_VARIANTS,
-        dirs=[ref.path for ref in TRACKED.values()],
-        frames=[ref.frame_range for ref in TRACKED.values()],
-        benchmark=pipeline.benchmark_name(config),
-    threads: 1
-    resources:
-        mem_mb=500,
-        runtime=10,
-    benchmark:
-        "results/benchmarks/trackeval_export/export.tsv"
-    log:
-        "results/logs/tracking/trackeval_export.log",
-    shell:
-        "python -m msdoas trackeval-export --results {input.results:q} --variants"
-        " {params.variants} --sequence-dirs {params.dirs:q} --frame-ranges {params.frames}"
-        " --benchmark {params.benchmark:q}"
-        " --out {output:q} 2> {log:q}"
-
-
-rule submission:
-    wildcard_constraints:
-        variant=REPORTED_PATTERN,
-    input:
-        lambda w: [f"results/tracking/{w.variant}/{name}.txt" for name in SUBMITTED],
-    output:
-        "results/submission/{variant}.zip",
-    params:
-        code=code_version("submission"),
-    threads: 1
-    resources:
-        mem_mb=500,
-        runtime=10,
-    benchmark:
-        "results/benchmarks/submission/{variant}.tsv"
-    log:
-        "results/logs/tracking/submission_{variant}.log",
-    shell:
-        "python -m msdoas submission --results {input:q} --out {output:q} 2> {log:q}"
-
-
-rule mot_comparison:
-    input:
-        MOT_TABLES,
-    output:
-        csv=report("results/tables/mot_comparison.csv", caption="../report/mot.rst",
-                   category="Tracking"),
-        md="results/tables/mot_comparison.md",
-    params:
-        code=code_version("mot-comparison"),
-    threads: 1
-    resources:
-        mem_mb=500,
-        runtime=10,
-    benchmark:
-        "results/benchmarks/mot_comparison/comparison.tsv"
-    log:
-        "results/logs/tracking/comparison.log",
-    shell:
-        "python -m msdoas mot-comparison --tables {input:q} --out-csv {output.csv:q}"
-        " --out-md {output.md:q} 2> {log:q}"
-
-
 if TRACKED:
 
     rule tracking_overlay:
@@ -259,7 +126,7 @@ if TRACKED:
                    caption="../report/overlay.rst", category="Tracking"),
         params:
             code=code_version("overlay"),
-            sequence_dir=TRACKED[OVERLAY_SEQUENCE].path,
+            sequence_dir=lambda w, input: os.path.dirname(input.seqinfo),
             first=(TRACKED[OVERLAY_SEQUENCE].frames or (1,))[0],  # where its tracking starts
             settings=settings_json(config, "overlay"),
         threads: 1

@@ -1,34 +1,8 @@
-# Stage 7b, tuning (not part of all: `snakemake --cores 2 tune`): every tracker variant's
+# Stage 9, tuning (not part of all: `snakemake --cores 2 tune`): every tracker variant's
 # settings tried on the validation sequences (people no model learnt from), one grid key
 # at a time; every trial with its scores, and the winners as a config snippet.
 
 TUNING_TABLES = expand("results/tuning/{variant}.csv", variant=VARIANTS)
-
-
-def tuning_inputs(wildcards):
-    if not VALIDATION_SEQUENCES:
-        raise ValueError("tune: no validation sequences: the synthetic default has them in "
-                         "val/ (synth.val_sequences), the half protocol in the train "
-                         "sequences' learning halves; this dataset has neither")
-    inputs = {"seqinfo": [ref.seqinfo for ref in VALIDATION_SEQUENCES],
-              "gt": [ref.gt for ref in VALIDATION_SEQUENCES]}
-    if wildcards.variant != "motion":
-        inputs["detections"] = sorted({f"results/detections/{ref.base}"
-                                       for ref in VALIDATION_SEQUENCES})
-    if wildcards.variant == "msdoas":
-        inputs["head"] = TRACKING_HEAD
-    return inputs
-
-
-def tuning_options(wildcards, input):
-    options = []
-    if "detections" in input.keys():
-        files = [f"results/detections/{ref.base}/{ref.name}.parquet"
-                 for ref in VALIDATION_SEQUENCES]
-        options.append("--detections " + " ".join(shlex.quote(f) for f in files))
-    if "head" in input.keys():
-        options.append(f"--head {shlex.quote(str(input.head))}")
-    return " ".join(options)
 
 
 rule tune_tracker:

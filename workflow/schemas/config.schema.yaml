@@ -259,7 +259,7 @@ properties:
         type: array
         minItems: 1
         uniqueItems: true
-        items: {enum: [msdoas, ssdoas, motion]}
+        items: {}  # enum: the variants of msdoas.tracking.appearance (load_schema fills it in)
       splits:
         description: Dataset folders whose sequences are tracked.
         type: array
@@ -299,11 +299,7 @@ properties:
         description: "Per-variant values of the association keys over the ones above (the tune target writes its winners as this, results/tuning/best.yaml)."
         type: object
         additionalProperties: false
-        properties:
-          # each: the association keys above (msdoas.config.load_schema fills them in)
-          msdoas: {description: "The msdoas variant's own values."}
-          ssdoas: {description: "The ssdoas variant's own values."}
-          motion: {description: "The motion variant's own values."}
+        # properties: one per variant, each the association keys above (load_schema fills them in)
       bf16: {description: "The MS-DoAS head's LSTM over all tracks in bf16: auto (where the CPU has it natively), true, false.", enum: [auto, true, false]}
       overlay_frames: {description: Frames of the overlay video., type: integer, minimum: 1}
   interpolation:
@@ -315,7 +311,7 @@ properties:
         description: "Online variants to interpolate, those of them in tracker.variants (so tracking only motion, say, needs no edit here); [] for none."
         type: array
         uniqueItems: true
-        items: {enum: [msdoas, ssdoas, motion]}
+        items: {}  # enum: the tracker's variants (load_schema fills it in)
       max_gap: {description: "A track's gaps of up to this many missing frames are filled with boxes linear between the two ends (ByteTrack: 20); 0 fills none.", type: integer, minimum: 0, maximum: 10000}
   tuning:
     description: "The tune target: tracker settings tried on the validation sequences (results/tuning/)."

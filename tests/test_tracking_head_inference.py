@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from msdoas.head import HeadArch, MSDoASHead
+from msdoas.head.model import HeadArch, MSDoASHead
 from msdoas.tracking.head_inference import HeadInference
 
 D, T = 32, 6

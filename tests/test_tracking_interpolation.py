@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from msdoas import mot
 from msdoas.config import load_config, validate_config
 from msdoas.errors import ConfigError, MsdoasError
+from msdoas.mot.formats import RESULT_COLUMNS, read_results, write_results
 from msdoas.settings import stage_settings
 from msdoas.tracking.interpolation import (InterpolationSettings, interpolate_gaps,
                                            interpolate_job)
@@ -18,7 +18,7 @@ from msdoas.tracking.interpolation import (InterpolationSettings, interpolate_ga
 
 def _results(rows):
     """(frame, id, x, y, w, h, score) rows as a results table."""
-    table = pd.DataFrame(rows, columns=mot.RESULT_COLUMNS)
+    table = pd.DataFrame(rows, columns=RESULT_COLUMNS)
     return table.astype({"frame": np.int32, "id": np.int32})
 
 
@@ -69,10 +69,10 @@ def test_many_tracks_and_gaps_match_a_frame_by_frame_reference():
 
 def test_the_job_writes_the_filled_file_and_the_cli_writes_the_same(tmp_path):
     source = tmp_path / "SEQ.txt"
-    mot.write_results(source, _results([(1, 1, 10.0, 10.0, 20.0, 40.0, 0.8),
-                                        (3, 1, 14.0, 10.0, 20.0, 40.0, 0.8)]))
+    write_results(source, _results([(1, 1, 10.0, 10.0, 20.0, 40.0, 0.8),
+                                    (3, 1, 14.0, 10.0, 20.0, 40.0, 0.8)]))
     interpolate_job(source, tmp_path / "job.txt", InterpolationSettings(max_gap=20))
-    written = mot.read_results(tmp_path / "job.txt")
+    written = read_results(tmp_path / "job.txt")
     assert written["frame"].tolist() == [1, 2, 3] and written["x"].tolist()[1] == 12.0
     subprocess.run([sys.executable, "-m", "msdoas", "interpolate", "--results", str(source),
                     "--settings", '{"max_gap": 20}', "--out", str(tmp_path / "cli.txt")],
