@@ -144,14 +144,23 @@ def git_commit(where: Path) -> str:
     return "unknown"
 
 
+#: the vector extensions that decide the fp32 and bf16 kernels, widest first
+SIMD_FLAGS = ("amx_bf16", "avx512_bf16", "avx512f", "avx2")
+
+
 def cpu_name() -> str:
+    """The CPU's model name, with its cores and widest vector extensions (the fp32 kernels
+    differ between AVX2 and AVX-512 CPUs, the bf16 ones need AVX512-BF16 or AMX)."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown"
+        return platform.processor() or platform.machine() or "unknown"
+    name = next((line.split(":", 1)[1].strip() for line in text.splitlines()
+                 if line.startswith("model name")), platform.machine())
+    flags = set(next((line.split(":", 1)[1].split() for line in text.splitlines()
+                      if line.startswith("flags")), []))
+    simd = [flag for flag in SIMD_FLAGS if flag in flags]
+    return f"{name}, {os.cpu_count()} cores, {', '.join(simd) or 'no AVX2'}"
 
 
 def native_bf16() -> bool:

@@ -433,7 +433,7 @@ def keep_freed_memory() -> bool:
     By default glibc maps each large array afresh and unmaps it when freed, so a job that
     makes many batch-sized arrays faults in every page of each one again: on this project's
     machine an evaluate or embed job spent a third of its time in those faults
-    (2026-12-15: 13-16 s -> 10.6-10.8 s, embed jobs 9-10 s -> 7.1 s). A job's memory then
+    (docs/performance.md). A job's memory then
     stays at its high-water mark until it exits. Not done where the user set glibc's own
     variables or ``MSDOAS_MALLOC=default``, or where the C library has no ``mallopt``."""
     if os.environ.get(MALLOC_VARIABLE) == "default" or any(

@@ -112,11 +112,17 @@ def _track(config: dict[str, Any], sequence: str, variant: str | None = None
            ) -> dict[str, Any]:
     """One track job: the association settings with ``variant``'s own values
     (``tracker.variant_settings``, the tune target's winners), the thresholds of
-    ``sequence``'s detector (its folder name's suffix) and T, the features a track keeps."""
+    ``sequence``'s detector (its folder name's suffix) and T, the features a track keeps.
+    A variant's job gets only the keys it reads (motion: no appearance key), so a key it
+    ignores never reruns it; without a variant (``tune``), every key."""
+    from msdoas.tracking.variants import reads_setting
     tracker = config["tracker"]
     section = {k: v for k, v in tracker.items() if k not in TRACKER_WORKFLOW_KEYS}
     own = tracker.get("variant_settings", {}).get(variant, {})
-    return {**section, **own, **score_thresholds(config, split_detector(sequence)[1]),
+    settings = {**section, **own}
+    if variant is not None:
+        settings = {k: v for k, v in settings.items() if reads_setting(variant, k)}
+    return {**settings, **score_thresholds(config, split_detector(sequence)[1]),
             "memory": config["tracklets"]["T"]}
 
 

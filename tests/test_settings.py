@@ -119,6 +119,19 @@ def test_a_variants_own_settings_override_only_its_track_jobs(config):
     assert "variant_settings" not in motion
 
 
+def test_a_track_job_gets_only_the_keys_its_variant_reads(config):
+    """motion reads no appearance key, so a change to one never reruns its jobs; tune's
+    settings (no variant) keep every key."""
+    from msdoas.tracking.variants import APPEARANCE_KEYS
+    motion = stage_settings(config, "track", sequence="SYN-08-SDP", variant="motion")
+    ssdoas = stage_settings(config, "track", sequence="SYN-08-SDP", variant="ssdoas")
+    assert not set(APPEARANCE_KEYS) & set(motion)
+    assert set(APPEARANCE_KEYS) <= set(ssdoas)
+    assert set(ssdoas) - set(motion) == set(APPEARANCE_KEYS)
+    tune = stage_settings(config, "tune", sequences=["SYN-15-SDP"])["sequences"]["SYN-15-SDP"]
+    assert set(APPEARANCE_KEYS) <= set(tune)
+
+
 def test_track_settings_resolve_the_detectors_thresholds(config):
     frcnn = stage_settings(config, "track", sequence="SYN-08-FRCNN")
     dpm = stage_settings(config, "track", sequence="SYN-08-DPM")

@@ -235,6 +235,9 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     # only that variant's track jobs.
     assert dry_run_with("tracker", "min_iou", 0.2) == {"track": 9, "interpolate": 3,
                                                        "mot_metrics": 4, **tracking}
+    # An appearance key reruns only the variants that read it (not motion).
+    assert dry_run_with("tracker", "reid_radius", 3.0) == {"track": 6, "interpolate": 3,
+                                                           "mot_metrics": 3, **tracking}
     assert dry_run_with("tracker", "variant_settings", {"motion": {"max_cost": 0.8}}) == {
         "track": 3, "mot_metrics": 1, "mot_comparison": 1, "trackeval_export": 1,
         "benchmark_table": 1, "all": 1}  # the overlay shows msdoas: not rerun

@@ -34,7 +34,7 @@ class KalmanFilter:
         # (DeepSORT's 1e-2): a track born on a merged or cut-off box then takes its
         # person's aspect from the next boxes instead of keeping the wrong one for tens of
         # frames, where its gate rejects the person's own detections (val/: fewer IDsw
-        # for every variant; README, Tracking).
+        # for every variant; docs/experiments.md).
         a = STD_ASPECT_MEASUREMENT
         self.initial_noise = (np.array([2 * p, 2 * p, 0, 2 * p, 10 * v, 10 * v, 0, 10 * v]),
                               np.array([0, 0, a, 0, 0, 0, 1e-5, 0]))

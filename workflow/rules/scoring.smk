@@ -47,7 +47,7 @@ rule mot_metrics:
 
 rule trackeval_export:
     """The tracked sequences' gt and every variant's results in TrackEval's layout, to
-    rerun TrackEval's own script on them (README: Tracking)."""
+    rerun TrackEval's own script on them (docs/method.md)."""
     input:
         results=[f"results/tracking/{v}/{name}.txt" for v in REPORTED_VARIANTS
                  for name in TRACKED],

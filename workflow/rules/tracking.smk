@@ -93,7 +93,7 @@ rule track:
 
 rule interpolate:
     """An online variant's track file with its gaps of up to interpolation.max_gap frames
-    filled (the offline variant <variant>-interpolated; README: Tracking)."""
+    filled (the offline variant <variant>-interpolated; docs/method.md)."""
     input:
         "results/tracking/{variant}/{seq}.txt",
     output:
