@@ -32,8 +32,9 @@ import platform
 import re
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
+
+from msdoas.atomic import write_text_atomic
 
 PROJECT = Path(__file__).resolve().parent.parent
 DOCS = ("README.md", "docs/results.md", "docs/performance.md")
@@ -242,18 +243,6 @@ def replace_blocks(text: str, contents: dict[str, str]) -> tuple[str, list[str]]
     return BLOCK.sub(swap, text), done
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write a temporary file in the same folder, then rename it over ``path``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def refresh(docs: list[Path], results: Path, wall: str | None = None,
             note: str | None = None) -> list[str]:
     """Refresh every generated block of ``docs`` from ``results``; the messages printed."""
@@ -262,7 +251,7 @@ def refresh(docs: list[Path], results: Path, wall: str | None = None,
     contents["run"] = run_block(results, [p for p in sources.values() if p], wall, note)
     for doc in docs:
         text, done = replace_blocks(doc.read_text(encoding="utf-8"), contents)
-        write_atomic(doc, text)
+        write_text_atomic(doc, text)
         messages.append(f"{doc}: refreshed {', '.join(done) or 'no block'}")
     return messages
 

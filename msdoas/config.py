@@ -179,11 +179,13 @@ def share_changed_tracker_values(config: dict[str, Any], base: dict[str, Any]
         if key in TRACKER_WORKFLOW_KEYS or key not in base_tracker or value == base_tracker[key]:
             continue
         for variant, own in tracker["variant_settings"].items():
-            if (isinstance(own, dict) and key in own
-                    and own[key] == (base_own.get(variant) or {}).get(key)):
+            if not isinstance(own, dict) or key not in own:
+                continue
+            shadowing = own[key]
+            if shadowing == (base_own.get(variant) or {}).get(key):
                 own[key] = value
                 applied.append(f"tracker.{key}: {value!r} (given) applies to {variant} too, "
-                               f"over its variant_settings value {base_own[variant][key]!r}")
+                               f"over its variant_settings value {shadowing!r}")
     return applied
 
 
@@ -227,15 +229,15 @@ def validate_config(config: dict[str, Any], base: str | Path | None = None
 def load_config(path: str | Path | None = None) -> dict[str, Any]:
     path = Path(path) if path is not None else DEFAULT_CONFIG
     try:
-        with open(path, encoding="utf-8") as handle:
-            config = yaml.safe_load(handle)
+        config = _read_yaml(path)
     except FileNotFoundError:
         raise ConfigError(f"{path}: config file not found") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
     if not isinstance(config, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level")
-    return validate_config(config, base=DEFAULT_CONFIG)
+    # a file other than config.yaml resolves its shared tracker values as --configfile does
+    return validate_config(config, base=None if path.resolve() == DEFAULT_CONFIG else DEFAULT_CONFIG)
 
 
 def settings_from_section(cls: type, section: dict[str, Any]):

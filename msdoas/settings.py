@@ -38,6 +38,7 @@ from typing import Any, Callable
 
 from msdoas.config import TRACKER_WORKFLOW_KEYS
 from msdoas.mot.sequences import split_detector
+from msdoas.tracking.variants import reads_setting
 
 #: embedding keys used only to compute features (a change reruns features, not training)
 EMBEDDING_INFERENCE_KEYS = ("compile", "inference_batch")
@@ -115,7 +116,6 @@ def _track(config: dict[str, Any], sequence: str, variant: str | None = None
     ``sequence``'s detector (its folder name's suffix) and T, the features a track keeps.
     A variant's job gets only the keys it reads (motion: no appearance key), so a key it
     ignores never reruns it; without a variant (``tune``), every key."""
-    from msdoas.tracking.variants import reads_setting
     tracker = config["tracker"]
     section = {k: v for k, v in tracker.items() if k not in TRACKER_WORKFLOW_KEYS}
     own = tracker.get("variant_settings", {}).get(variant, {})

@@ -49,6 +49,24 @@ def tiny_model(tiny_sets):
     return train_tiny(tiny_sets)
 
 
+def tiny_sequence(root: Path, name: str, frames: int, det_lines: list[str],
+                  images: bool = True) -> Path:
+    """A tiny MOTChallenge folder: grey 64x48 frames and the given det.txt lines."""
+    import cv2
+    import numpy as np
+
+    from msdoas.mot.formats import SeqInfo, write_seqinfo
+    folder = root / name
+    (folder / "det").mkdir(parents=True)
+    (folder / "img1").mkdir()
+    write_seqinfo(folder / "seqinfo.ini", SeqInfo(name, "img1", 25, frames, 64, 48, ".jpg"))
+    (folder / "det" / "det.txt").write_text("".join(line + "\n" for line in det_lines))
+    for frame in range(1, frames + 1 if images else 1):
+        cv2.imwrite(str(folder / "img1" / f"{frame:06d}.jpg"),
+                    np.full((48, 64, 3), 40 * frame % 255, np.uint8))
+    return folder
+
+
 def run_snakemake(workdir: Path, *args: str, check: bool = True,
                   env: dict[str, str] | None = None,
                   snakefile: Path = PROJECT / "Snakefile") -> subprocess.CompletedProcess:

@@ -26,6 +26,8 @@ from msdoas.modelio import ModelFileError
 from msdoas.mot.formats import SeqInfo, write_seqinfo
 from msdoas.mot.sequences import load_sequence
 
+from conftest import tiny_sequence
+
 #: The columns msdoas.features documents for results/detections/<base>/<sequence>.parquet.
 DOCUMENTED = pa.schema([("det_row", pa.int64()), ("frame", pa.int32()),
                         ("x", pa.float64()), ("y", pa.float64()), ("w", pa.float64()),
@@ -167,23 +169,9 @@ def test_a_model_of_another_architecture_is_refused(copies, model_file, tmp_path
     assert not out.exists()
 
 
-def _sequence(root: Path, name: str, frames: int, det_lines: list[str]) -> Path:
-    """A tiny MOTChallenge folder: grey 64x48 frames and the given det.txt lines."""
-    import cv2
-    folder = root / name
-    (folder / "det").mkdir(parents=True)
-    (folder / "img1").mkdir()
-    write_seqinfo(folder / "seqinfo.ini", SeqInfo(name, "img1", 25, frames, 64, 48, ".jpg"))
-    (folder / "det" / "det.txt").write_text("".join(line + "\n" for line in det_lines))
-    for frame in range(1, frames + 1):
-        cv2.imwrite(str(folder / "img1" / f"{frame:06d}.jpg"),
-                    np.full((48, 64, 3), 40 * frame % 255, np.uint8))
-    return folder
-
-
 def test_embed_detections_stops_on_a_missing_image(tmp_path):
     """Through the CLI: a plain message naming the image, no traceback, no file."""
-    folder = _sequence(tmp_path, "NOIMG", 3, ["1,-1,10,10,12,20,0.9", "3,-1,11,10,12,20,0.9"])
+    folder = tiny_sequence(tmp_path, "NOIMG", 3, ["1,-1,10,10,12,20,0.9", "3,-1,11,10,12,20,0.9"])
     (folder / "img1" / "000003.jpg").unlink()
     save_model(tmp_path / "model.pt", VGG11Embedding(EmbeddingArch(0.0625, 16, True)))
     settings = '{"width": 0.0625, "fc": 16, "batch_norm": true, "bf16": false}'

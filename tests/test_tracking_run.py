@@ -12,11 +12,13 @@ import torch
 
 from msdoas.head.model import HeadArch, MSDoASHead
 from msdoas.metrics.scoring import mot_summary
-from msdoas.mot.formats import SeqInfo, read_results, write_results, write_seqinfo
+from msdoas.mot.formats import read_results, write_results
 from msdoas.mot.sequences import load_sequence
 from msdoas.tracking.run import track_detections
 from msdoas.tracking.settings import TrackerSettings
 from msdoas.tracking.tracker import Tracker
+
+from conftest import tiny_sequence
 
 
 def test_tracking_a_real_sequence(real_root, tmp_path):
@@ -35,22 +37,6 @@ def test_tracking_a_real_sequence(real_root, tmp_path):
     assert (row["IDsw"], row["FP"], row["FN"]) == (4, 35, 112), row
 
 
-def _sequence(root, name: str, frames: int, det_lines: list[str], images: bool = True):
-    """A tiny MOTChallenge folder: grey 64x48 frames and the given det.txt lines."""
-    import cv2
-    folder = root / name
-    (folder / "det").mkdir(parents=True)
-    (folder / "img1").mkdir()
-    write_seqinfo(folder / "seqinfo.ini", SeqInfo(name, "img1", 25, frames, 64, 48,
-                                                  ".jpg"))
-    (folder / "det" / "det.txt").write_text("".join(line + "\n" for line in det_lines))
-    if images:
-        for frame in range(1, frames + 1):
-            cv2.imwrite(str(folder / "img1" / f"{frame:06d}.jpg"),
-                        np.full((48, 64, 3), 40 * frame % 255, np.uint8))
-    return folder
-
-
 def _run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "msdoas", *args], capture_output=True,
                           text=True, timeout=300)
@@ -65,7 +51,7 @@ def test_tracking_handles_empty_frames_outside_boxes_and_one_frame(tmp_path):
     # Frame 2 has no detections; a box reaches past the right edge; another starts left of it.
     lines = ["1,-1,10,10,12,20,0.9", "1,-1,58,20,12,20,0.9", "3,-1,11,10,12,20,0.9",
              "3,-1,-5,5,12,20,0.8"]
-    folder = _sequence(tmp_path, "EDGE", 3, lines)
+    folder = tiny_sequence(tmp_path, "EDGE", 3, lines)
     out = tmp_path / "edge.txt"
     done = _run_cli("track", "--variant", "motion", "--sequence-dir", str(folder),
                     "--settings", SETTINGS, "--out", str(out))
@@ -73,7 +59,7 @@ def test_tracking_handles_empty_frames_outside_boxes_and_one_frame(tmp_path):
     results = read_results(out)
     assert sorted(results["frame"].unique()) == [1, 3]  # nothing invented in frame 2
     assert results[results["frame"] == 1]["id"].nunique() == 2
-    single = _sequence(tmp_path, "ONE", 1, ["1,-1,10,10,12,20,0.9"])
+    single = tiny_sequence(tmp_path, "ONE", 1, ["1,-1,10,10,12,20,0.9"])
     out = tmp_path / "one.txt"
     done = _run_cli("track", "--variant", "motion", "--sequence-dir", str(single),
                     "--settings", SETTINGS, "--out", str(out))
@@ -88,7 +74,7 @@ def test_tracking_handles_empty_frames_outside_boxes_and_one_frame(tmp_path):
     ("2,-1,500,400,12,20,0.9", "entirely outside the 64x48 image"),
 ])
 def test_tracking_refuses_bad_detections_naming_the_line(tmp_path, line, problem):
-    folder = _sequence(tmp_path, "BAD", 3, ["1,-1,10,10,12,20,0.9", line])
+    folder = tiny_sequence(tmp_path, "BAD", 3, ["1,-1,10,10,12,20,0.9", line])
     done = _run_cli("track", "--variant", "motion", "--sequence-dir", str(folder),
                     "--settings", SETTINGS, "--out", str(tmp_path / "bad.txt"))
     assert done.returncode != 0
@@ -105,7 +91,7 @@ def test_appearance_tracking_reads_the_detection_features(tmp_path):
     from msdoas.tracking.run import track_sequence
     lines = [f"{f},-1,{10 + 2 * f},10,12,20,0.9" for f in range(1, 6)] + \
             [f"{f},-1,{40 - f},20,12,20,0.8" for f in range(1, 6)]
-    folder = _sequence(tmp_path, "FEAT", 5, lines)
+    folder = tiny_sequence(tmp_path, "FEAT", 5, lines)
     det = load_sequence(folder).read_det()
     rng = np.random.default_rng(0)
     features = (rng.normal(0, 0.01, (len(det), 1000))

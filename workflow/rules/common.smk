@@ -58,24 +58,34 @@ def preview_inputs(wildcards):
     return {"seqinfo": ref.seqinfo, "boxes": ref.gt if ref.has_gt else ref.det}
 
 
-def tracking_inputs(wildcards):
-    """What the variant needs (msdoas.tracking.variants): features, a head."""
-    needs = needs_of(wildcards.variant)
-    inputs = {}
-    if needs.features:
-        inputs["detections"] = f"results/detections/{TRACKED[wildcards.seq].base}"
+def appearance_inputs(variant, detections):
+    """What ``variant`` needs (msdoas.tracking.variants): ``detections`` (the folders of
+    its detection features), a head."""
+    needs = needs_of(variant)
+    inputs = {"detections": detections} if needs.features else {}
     if needs.head:
         inputs["head"] = TRACKING_HEAD
     return inputs
 
 
-def tracking_options(wildcards, input):
+def appearance_options(input, feature_files):
+    """The --detections (``feature_files``) and --head options of the inputs given."""
     options = []
     if "detections" in input.keys():
-        options.append(f"--detections {shlex.quote(f'{input.detections}/{wildcards.seq}.parquet')}")
+        options.append("--detections " + " ".join(shlex.quote(f) for f in feature_files))
     if "head" in input.keys():
         options.append(f"--head {shlex.quote(str(input.head))}")
     return " ".join(options)
+
+
+def tracking_inputs(wildcards):
+    return appearance_inputs(wildcards.variant,
+                             f"results/detections/{TRACKED[wildcards.seq].base}")
+
+
+def tracking_options(wildcards, input):
+    ref = TRACKED[wildcards.seq]
+    return appearance_options(input, [f"results/detections/{ref.base}/{ref.name}.parquet"])
 
 
 def tuning_inputs(wildcards):
@@ -84,23 +94,12 @@ def tuning_inputs(wildcards):
         raise ValueError("tune: no validation sequences: the synthetic default has them in "
                          "val/ (synth.val_sequences), the half protocol in the train "
                          "sequences' learning halves; this dataset has neither")
-    inputs = {"seqinfo": [ref.seqinfo for ref in VALIDATION_SEQUENCES],
-              "gt": [ref.gt for ref in VALIDATION_SEQUENCES]}
-    needs = needs_of(wildcards.variant)
-    if needs.features:
-        inputs["detections"] = sorted({f"results/detections/{ref.base}"
-                                       for ref in VALIDATION_SEQUENCES})
-    if needs.head:
-        inputs["head"] = TRACKING_HEAD
-    return inputs
+    return {"seqinfo": [ref.seqinfo for ref in VALIDATION_SEQUENCES],
+            "gt": [ref.gt for ref in VALIDATION_SEQUENCES],
+            **appearance_inputs(wildcards.variant, sorted(
+                {f"results/detections/{ref.base}" for ref in VALIDATION_SEQUENCES}))}
 
 
 def tuning_options(wildcards, input):
-    options = []
-    if "detections" in input.keys():
-        files = [f"results/detections/{ref.base}/{ref.name}.parquet"
-                 for ref in VALIDATION_SEQUENCES]
-        options.append("--detections " + " ".join(shlex.quote(f) for f in files))
-    if "head" in input.keys():
-        options.append(f"--head {shlex.quote(str(input.head))}")
-    return " ".join(options)
+    return appearance_options(input, [f"results/detections/{ref.base}/{ref.name}.parquet"
+                                      for ref in VALIDATION_SEQUENCES])
