@@ -247,7 +247,7 @@ def generate_sequence(plan: SequencePlan, settings: SynthSettings, seed: int,
             (folder / "det").mkdir()
             write_gt(folder / "gt" / "gt.txt", gt)
             det_rng = _sequence_rng(seed, plan.index, 10 + k)
-            det = detect(objects, camera, plan.frames, PROFILES[detector], det_rng)
+            det = detect(objects, camera, plan.frames, PROFILES[detector], det_rng, plan.fps)
             write_det(folder / "det" / "det.txt", det)
             counts[detector] = len(det)
             write_seqinfo(folder / "seqinfo.ini", SeqInfo(
