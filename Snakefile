@@ -28,3 +28,9 @@ rule all:
         PIPELINE_TARGETS,
         rules.benchmark_table.output,
     default_target: True
+
+
+onsuccess:
+    if USE_TUNED:
+        print("msdoas: tracked with the settings tune chose on the validation sequences "
+              "(results/tuning/tracker.md); tracker.use_tuned=false tracks with config.yaml's")

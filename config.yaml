@@ -154,6 +154,10 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
              max_age: 60, max_cost: 0.7, min_hits: 2, tentative_iou: 0.5}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
+  use_tuned: auto        # track with the tune target's winners (results/tuning/<variant>.csv)
+                         # over the configured values of the tuning.grid keys; auto: for a
+                         # real root under the half protocol (chosen on its learning halves);
+                         # true: always; false: the configured values
 
 interpolation:           # offline variants (optional section): an online variant's track files
                          # with their short gaps filled, as ByteTrack's and BoT-SORT's offline
@@ -179,3 +183,7 @@ tuning:                  # snakemake --cores 2 tune: settings tried on the valid
   rounds: 2
   min_gain: 0.0          # a changed value is kept only where it raises HOTA by more than this
                          # (a fraction; 0: any gain, IDF1 breaking exact ties)
+  transfer_variants: [msdoas]  # snakemake --cores 2 transfer (not in all): each grid value
+                         # changed alone from the variant's settings, scored on val/ and on
+                         # tracker.real_sequences; the Spearman correlation of the two HOTA
+                         # deltas says whether settings chosen on val/ transfer

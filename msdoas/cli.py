@@ -155,8 +155,11 @@ def cmd_embed_detections(args: argparse.Namespace) -> None:
 def cmd_track(args: argparse.Namespace) -> None:
     from msdoas.tracking.run import EmbedHere, track_sequence
     from msdoas.tracking.settings import TrackerSettings
-    settings = _settings(args, TrackerSettings, sequence=Path(args.sequence_dir).name,
-                         variant=args.variant)
+    section = _settings(args, sequence=Path(args.sequence_dir).name, variant=args.variant)
+    if args.tuned is not None:
+        from msdoas.tuning import chosen_settings
+        section = {**section, **chosen_settings(args.tuned, args.variant)}
+    settings = TrackerSettings.from_config(section)
     embed_here = None
     if args.embedding is not None:
         embed_here = EmbedHere(args.embedding, args.bf16, args.compile, args.device)
@@ -190,6 +193,24 @@ def cmd_mot_metrics(args: argparse.Namespace) -> None:
     from msdoas.metrics.scoring import score_tracking
     score_tracking(args.results, args.sequence_dirs, args.out_csv, args.out_md, args.title,
                    args.frame_ranges)
+
+
+def cmd_transfer(args: argparse.Namespace) -> None:
+    import torch
+
+    from msdoas.tuning import Domain, TuneSettings, transfer_check
+    torch.set_num_threads(max(1, args.threads or 1))
+    folders = [*args.sequence_dirs, *args.real_dirs]
+    settings = _settings(args, TuneSettings, sequences=[Path(f).name for f in folders],
+                         variant=args.variant)
+    transfer_check(Domain(args.sequence_dirs, args.detections, args.frame_ranges),
+                   Domain(args.real_dirs, args.real_detections), args.variant, settings,
+                   args.out, args.head)
+
+
+def cmd_transfer_table(args: argparse.Namespace) -> None:
+    from msdoas.tuning import transfer_table
+    transfer_table(args.tables, args.out_csv, args.out_md, args.out_png)
 
 
 def cmd_trackeval_export(args: argparse.Namespace) -> None:
@@ -359,6 +380,8 @@ def _tracking_commands() -> list[Command]:
             _path("--detections", "its detection features (embed-detections)", False),
             _path("--embedding", "or a model file, to embed the detections here", False),
             _path("--head", "an MS-DoAS head, e.g. results/heads/TR5.pt", False),
+            _path("--tuned", "a tune table (results/tuning/<variant>.csv): its chosen "
+                  "settings replace these keys' values", False),
             SETTINGS, CONFIG,
             (("--bf16",), {"default": "auto", "type": _auto_or_bool,
                            "help": "--embedding: embedding.bf16 (auto, true, false)"}),
@@ -373,6 +396,21 @@ def _tracking_commands() -> list[Command]:
                                          "help": "their detection features, one per folder"}),
                     _path("--head", "the msdoas variant's MS-DoAS head", False),
                     FRAME_RANGES, _path("--out"), SETTINGS, CONFIG, THREADS)),
+        Command("transfer", "the same single-key setting changes scored on validation and "
+                "on real sequences", cmd_transfer, (
+                    _paths("--sequence-dirs", "validation sequences (with gt)"),
+                    _paths("--real-dirs", "real sequences (with gt), tracked whole"),
+                    (("--variant",), {"choices": VARIANTS, "default": VARIANTS[0]}),
+                    (("--detections",), {"type": Path, "nargs": "+", "default": None,
+                                         "help": "validation detection features"}),
+                    (("--real-detections",), {"type": Path, "nargs": "+", "default": None,
+                                              "help": "real detection features"}),
+                    _path("--head", "the msdoas variant's MS-DoAS head", False),
+                    FRAME_RANGES, _path("--out"), SETTINGS, CONFIG, THREADS)),
+        Command("transfer-table", "the transfer changes of every variant, their Spearman "
+                "correlation and a figure", cmd_transfer_table, (
+                    _paths("--tables"), _path("--out-csv"), _path("--out-md"),
+                    _path("--out-png"))),
         Command("tuning-table", "every variant's tuning trials in one table, the winners "
                 "as a config snippet", cmd_tuning_table, (
                     _paths("--tables"), _path("--out-csv"), _path("--out-md"),

@@ -28,6 +28,7 @@ DEFAULT_CONFIG = PROJECT_ROOT / "config.yaml"
 #: file are the rule's inputs; the thresholds are resolved per detector; the variants' own
 #: values are merged in): the others are the association keys a variant may set
 TRACKER_WORKFLOW_KEYS = ("head", "variants", "splits", "real_sequences", "detector_scores",
+                         "use_tuned",
                          "overlay_frames", "variant_settings")
 
 
@@ -43,6 +44,8 @@ def load_schema() -> dict[str, Any]:
                    if k not in TRACKER_WORKFLOW_KEYS and k != "bf16"}
     tracker["variants"]["items"]["enum"] = list(VARIANTS)
     schema["properties"]["interpolation"]["properties"]["variants"]["items"]["enum"] = list(
+        VARIANTS)
+    schema["properties"]["tuning"]["properties"]["transfer_variants"]["items"]["enum"] = list(
         VARIANTS)
     tracker["variant_settings"]["properties"] = {
         variant: {"description": f"The {variant} variant's own values.", "type": "object",

@@ -103,6 +103,15 @@ def _ref(seq: Sequence, split: str | None = None) -> SequenceRef:
 IDENTITY, HALF = "identity", "half"
 
 
+def uses_tuned_settings(config: dict[str, Any]) -> bool:
+    """Whether the track jobs take the tune target's winners (``tracker.use_tuned``; auto:
+    a real root under the half protocol, whose own learning halves choose its settings)."""
+    setting = config["tracker"].get("use_tuned", "auto")
+    if setting == "auto":
+        return not is_synthetic(config) and protocol(config) == HALF
+    return bool(setting)
+
+
 def protocol(config: dict[str, Any]) -> str:
     """``dataset.protocol``, with ``auto`` resolved: the half split for a real root none of
     whose held-out (non-train) sequences has gt (MOT17, MOT20, MOT15 as downloaded)."""

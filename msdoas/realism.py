@@ -258,3 +258,43 @@ def within_target(value: float, real: float, statistic: str, relative: float = 0
     if statistic in SHARES and abs(value - real) <= share_tolerance:
         return True
     return abs(value - real) <= relative * abs(real)
+
+
+def real_crop_set(folders: list[Path]) -> "object":
+    """Every scored gt box of real sequences as one CropSet (identities kept apart per
+    sequence), for the appearance-transfer check."""
+    from msdoas.crops import extract_crops
+    from msdoas.embedding.training import CropSet
+    from msdoas.mot.sequences import load_sequence
+    pixels, identity, frame = [], [], []
+    for k, folder in enumerate(folders):
+        meta, crops = extract_crops(load_sequence(folder), (1,), 0.0, progress=False)
+        pixels.append(crops)
+        identity.append(k * 1_000_000 + meta["id"].to_numpy(np.int64))
+        frame.append(meta["frame"].to_numpy())
+    return CropSet(np.concatenate(pixels), np.concatenate(identity), np.concatenate(frame))
+
+
+def appearance_transfer(model_path: Path, history_path: Path, folders: list[Path],
+                        n_pairs: int, max_gap: int, seed: int) -> dict[str, float]:
+    """The synthetic-trained embedding's single-shot pair accuracy on real gt crops, beside
+    its accuracy on the synthetic val pairs (its training history): at the threshold chosen
+    on the synthetic val pairs, and at the real pairs' own best threshold."""
+    import torch
+
+    from msdoas.embedding.net import load_model
+    from msdoas.embedding.training import fixed_val_pairs, pair_scores
+    from msdoas.roc import counts_at, max_accuracy
+    history = pd.read_csv(history_path)
+    best = history.loc[history["val_accuracy"].idxmax()]
+    model = load_model(model_path, torch.device("cpu"))
+    crops = real_crop_set(folders)
+    first, second, same = fixed_val_pairs(crops, n_pairs, max_gap, seed)
+    scores = pair_scores(model, crops, (first, second), torch.device("cpu"))
+    tp, fp, tn, fn = counts_at(scores, same, np.array([best["val_threshold"]]))
+    real_best, real_threshold = max_accuracy(scores, same)
+    return {"synthetic_val_accuracy": float(best["val_accuracy"]),
+            "synthetic_val_threshold": float(best["val_threshold"]),
+            "real_accuracy_at_synthetic_threshold": float((tp[0] + tn[0]) / len(same)),
+            "real_best_accuracy": real_best, "real_best_threshold": real_threshold,
+            "real_pairs": int(len(same)), "real_crops": int(len(crops.identity))}

@@ -136,6 +136,13 @@ def _tune(config: dict[str, Any], sequences: list[str]) -> dict[str, Any]:
             **{k: tuning[k] for k in ("grid", "rounds", "min_gain") if k in tuning}}
 
 
+def _transfer(config: dict[str, Any], sequences: list[str], variant: str) -> dict[str, Any]:
+    """One transfer job: like tune's, but each sequence's settings are ``variant``'s
+    configured ones (its winners), the point the single-key changes move from."""
+    return {**_tune(config, sequences),
+            "sequences": {name: _track(config, name, variant) for name in sequences}}
+
+
 def _interpolate(config: dict[str, Any]) -> dict[str, Any]:
     """One interpolate job: ``max_gap`` where the config sets it (else its dataclass
     default); which variants are interpolated is the workflow's business."""
@@ -150,7 +157,7 @@ STAGES: dict[str, Callable[..., Any]] = {
     "preview": _preview, "crops": _crops, "split": _split,
     "train-embedding": _train_embedding, "embed": _embed, "embed-detections": _embed,
     "tracklets": _tracklets, "tracklet-summary": _tracklets, "train-head": _train_head,
-    "track": _track, "tune": _tune, "interpolate": _interpolate, "overlay": _overlay,
+    "track": _track, "tune": _tune, "transfer": _transfer, "interpolate": _interpolate, "overlay": _overlay,
 }
 
 

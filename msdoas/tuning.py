@@ -155,6 +155,27 @@ def _descend(evaluate, start: dict[str, Any], grid: dict[str, list], rounds: int
     return rows, best_settings
 
 
+def chosen_settings(table_path: Path, variant: str) -> dict[str, Any]:
+    """The winner of a tune table (one variant's ``results/tuning/<variant>.csv``)."""
+    table = pd.read_csv(table_path, keep_default_na=False)
+    chosen = table[(table["chosen"].astype(str) == "True") & (table["variant"] == variant)]
+    if len(chosen) != 1:
+        raise MsdoasError(f"{table_path}: {len(chosen)} chosen rows for {variant}, not 1: "
+                          "rerun the tune target (snakemake --cores 2 tune)")
+    return json.loads(chosen["settings"].iloc[0])
+
+
+def _head_of(variant: str, head_file: Path | None):
+    """The variant's MS-DoAS head, or None where it needs none."""
+    from msdoas.tracking.variants import needs_of
+    if not needs_of(variant).head:
+        return None
+    if head_file is None:
+        raise MsdoasError(f"the {variant} variant needs --head (an MS-DoAS head file)")
+    from msdoas.head.model import load_head
+    return load_head(head_file)
+
+
 def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings, out: Path,
                  features_files: list[Path] | None = None, head_file: Path | None = None,
                  frame_ranges: list | None = None) -> pd.DataFrame:
@@ -169,12 +190,7 @@ def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings
     if needs.features and (features_files is None
                               or len(features_files) != len(sequence_dirs)):
         raise MsdoasError("give one --detections file per --sequence-dirs entry")
-    head = None
-    if needs.head:
-        if head_file is None:
-            raise MsdoasError(f"the {variant} variant needs --head (an MS-DoAS head file)")
-        from msdoas.head.model import load_head
-        head = load_head(head_file)
+    head = _head_of(variant, head_file)
     frame_ranges = frame_ranges or [None] * len(sequence_dirs)
     if len(frame_ranges) != len(sequence_dirs):
         raise MsdoasError("give one --frame-ranges entry per --sequence-dirs entry")
@@ -193,6 +209,108 @@ def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings
         table.to_csv(tmp, index=False)
     log.info("%s: best of %d trials %s", variant, len(table), best)
     return table
+
+
+TRANSFER_COLUMNS = ("variant", "change", "key", "value", "val_HOTA", "real_HOTA",
+                    "val_delta", "real_delta", "val_IDF1", "real_IDF1", "real_MOTA",
+                    "real_IDsw")
+
+
+@dataclass(frozen=True)
+class Domain:
+    """Sequences of one domain of the transfer check: folders, features, tracked frames."""
+
+    dirs: list[Path]
+    features: list[Path] | None
+    frames: list | None = None
+
+
+def single_key_changes(start: dict[str, Any], grid: dict[str, list]) -> list[tuple[str, Any]]:
+    """Every grid value of one key other than ``start``'s, the other keys as in ``start``."""
+    return [(key, value) for key, values in grid.items() for value in values
+            if value != start[key]]
+
+
+def transfer_check(val: Domain, real: Domain, variant: str, settings: TuneSettings, out: Path,
+                   head_file: Path | None = None) -> pd.DataFrame:
+    """Stage transfer: the same single-key changes around ``variant``'s configured settings
+    scored on the validation sequences and on real ones; their HOTA deltas side by side
+    (``TRANSFER_COLUMNS``; change 0 is the configured settings). Settings chosen on the
+    validation sequences transfer where the two deltas rank the changes alike."""
+    head = _head_of(variant, head_file)
+    domains = [_load(d.dirs, d.features, variant, settings, d.frames or [None] * len(d.dirs))
+               for d in (val, real)]
+    grid = settings.grid_for(variant)
+    from msdoas.tracking.settings import TrackerSettings
+    configured = TrackerSettings.from_config(settings.sequences[domains[0].names[0]])
+    start = {key: getattr(configured, key) for key in grid}
+    rows = []
+    for change, (key, value) in enumerate([("", None), *single_key_changes(start, grid)]):
+        trial = start if key == "" else {**start, key: value}
+        scores = [_score(data, variant, settings, trial, head) for data in domains]
+        rows.append({"variant": variant, "change": change, "key": key,
+                     "value": "" if key == "" else json.dumps(value),
+                     "val_HOTA": scores[0]["HOTA"], "real_HOTA": scores[1]["HOTA"],
+                     "val_IDF1": scores[0]["IDF1"], "real_IDF1": scores[1]["IDF1"],
+                     "real_MOTA": scores[1]["MOTA"], "real_IDsw": int(scores[1]["IDsw"])})
+        log.info("change %d %s: HOTA val %.4f real %.4f", change, f"{key}={value}" if key
+                 else "(configured)", scores[0]["HOTA"], scores[1]["HOTA"])
+    table = pd.DataFrame(rows)
+    table["val_delta"] = table["val_HOTA"] - table.loc[0, "val_HOTA"]
+    table["real_delta"] = table["real_HOTA"] - table.loc[0, "real_HOTA"]
+    table = table[list(TRANSFER_COLUMNS)]
+    with atomic_path(out) as tmp:
+        table.to_csv(tmp, index=False)
+    return table
+
+
+def spearman(table: pd.DataFrame) -> float:
+    """Rank correlation of the validation and real HOTA deltas of the changes."""
+    from scipy.stats import spearmanr
+    changes = table[table["change"] > 0]
+    if len(changes) < 3:
+        return float("nan")
+    return float(spearmanr(changes["val_delta"], changes["real_delta"]).statistic)
+
+
+def transfer_table(tables: list[Path], out_csv: Path, out_md: Path, out_png: Path
+                   ) -> pd.DataFrame:
+    """Stage transfer-table: every variant's changes in one CSV, the Spearman correlation
+    of each variant's deltas in Markdown, and a scatter of the deltas."""
+    table = pd.concat([pd.read_csv(p, keep_default_na=False) for p in tables],
+                      ignore_index=True)
+    with atomic_path(out_csv) as tmp:
+        table.to_csv(tmp, index=False)
+    lines = ["# Do settings chosen on val/ transfer to real sequences?", "",
+             "| variant | changes | Spearman (HOTA deltas) | val HOTA | real HOTA |",
+             "|---|---|---|---|---|"]
+    for variant, part in table.groupby("variant", sort=False):
+        base = part[part["change"] == 0].iloc[0]
+        lines.append(f"| {variant} | {int((part['change'] > 0).sum())} | "
+                     f"{spearman(part):.2f} | {100 * base.val_HOTA:.1f} | "
+                     f"{100 * base.real_HOTA:.1f} |")
+    write_text_atomic(out_md, "\n".join(lines) + "\n")
+    _transfer_figure(table, out_png)
+    return table
+
+
+def _transfer_figure(table: pd.DataFrame, out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for variant, part in table[table["change"] > 0].groupby("variant", sort=False):
+        ax.scatter(100 * part["val_delta"], 100 * part["real_delta"],
+                   label=f"{variant} (Spearman {spearman(table[table.variant == variant]):.2f})")
+    ax.axhline(0, color="grey", lw=0.5)
+    ax.axvline(0, color="grey", lw=0.5)
+    ax.set_xlabel("HOTA change on val/ (points)")
+    ax.set_ylabel("HOTA change on the real sequences (points)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
 
 
 def tuning_table(tables: list[Path], out_csv: Path, out_md: Path, out_yaml: Path

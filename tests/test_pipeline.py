@@ -75,3 +75,19 @@ def test_a_train_sequence_too_short_to_halve_names_itself(tmp_path, real_root):
     config["dataset"].update(root=str(root), protocol="half")
     with pytest.raises(ValueError, match="MOT17-02-FRCNN: a sequence of 3 frames"):
         pipeline.learning_sequences(config)
+
+
+def test_a_real_root_under_the_half_protocol_tracks_with_its_own_tuned_settings(config,
+                                                                               downloaded):
+    """use_tuned auto: a real root's halves choose its settings; the synthetic default and
+    the identity protocol track with the configured values; true/false force it."""
+    assert pipeline.uses_tuned_settings(downloaded)
+    assert not pipeline.uses_tuned_settings(config)
+    downloaded["tracker"]["use_tuned"] = False
+    assert not pipeline.uses_tuned_settings(downloaded)
+    downloaded["tracker"]["use_tuned"] = "auto"
+    downloaded["dataset"]["protocol"] = "identity"
+    assert not pipeline.uses_tuned_settings(downloaded)
+    synthetic = copy.deepcopy(config)
+    synthetic["tracker"]["use_tuned"] = True
+    assert pipeline.uses_tuned_settings(synthetic)

@@ -14,7 +14,8 @@ from msdoas.config import load_config, validate_config
 from msdoas.errors import MsdoasError
 from msdoas.mot.formats import SeqInfo, write_seqinfo
 from msdoas.mot.sequences import Sequence
-from msdoas.tuning import TuneSettings, _descend, tune_tracker, tuning_table
+from msdoas.tuning import (Domain, TuneSettings, _descend, chosen_settings, single_key_changes,
+                           spearman, transfer_check, transfer_table, tune_tracker, tuning_table)
 
 
 def _fake_scores(settings: dict) -> dict:
@@ -126,3 +127,58 @@ def test_tuning_table_joins_the_variants_and_writes_a_valid_config_snippet(tmp_p
     config["tracker"].update(best["tracker"])
     validate_config(config)  # the snippet pastes into config.yaml as it is
     assert "| motion | 2 | 45.0 |" in (tmp_path / "tracker.md").read_text()
+
+
+def test_single_key_changes_leave_every_other_key_as_configured():
+    changes = single_key_changes({"a": 1, "b": True}, {"a": [1, 2, 3], "b": [True, False]})
+    assert changes == [("a", 2), ("a", 3), ("b", False)]
+
+
+def test_transfer_check_scores_the_same_changes_on_both_domains(tmp_path):
+    """Each change is tracked on the validation and on the real folder; change 0 (the
+    configured settings) has zero deltas, and a change that bridges the real folder's gap
+    raises its HOTA there."""
+    val = _walk_sequence(tmp_path, "VAL")
+    real = _walk_sequence(tmp_path, "REAL")
+    track = {"low_score": 0.1, "high_score": 0.5, "min_hits": 3, "coast_frames": 0}
+    settings = TuneSettings(sequences={"VAL": track, "REAL": track},
+                            grid={"coast_frames": [0, 3], "min_hits": [1, 3, 5]})
+    out = tmp_path / "transfer.csv"
+    table = transfer_check(Domain([val], None), Domain([real], None), "motion", settings, out)
+    assert list(table["change"]) == [0, 1, 2, 3]
+    assert list(zip(table["key"], table["value"]))[1:] == [
+        ("coast_frames", "3"), ("min_hits", "1"), ("min_hits", "5")]
+    assert table.loc[0, "val_delta"] == table.loc[0, "real_delta"] == 0
+    coasted = table[table["key"] == "coast_frames"].iloc[0]
+    assert coasted["real_delta"] > 0 and coasted["val_delta"] > 0
+    assert pd.read_csv(out, keep_default_na=False)["key"].tolist() == table["key"].tolist()
+
+
+def test_spearman_ranks_the_changes_and_the_table_reports_it(tmp_path):
+    rows = [{"variant": "motion", "change": k, "key": "" if k == 0 else "max_age",
+             "value": "" if k == 0 else str(k), "val_HOTA": 0.5 + d, "real_HOTA": 0.4 + r,
+             "val_delta": d, "real_delta": r, "val_IDF1": 0.5, "real_IDF1": 0.5,
+             "real_MOTA": 0.5, "real_IDsw": 3}
+            for k, (d, r) in enumerate([(0, 0), (0.01, 0.02), (0.02, 0.03), (-0.01, -0.02),
+                                        (0.03, 0.01)])]
+    table = pd.DataFrame(rows)
+    assert spearman(table) == pytest.approx(0.4)  # ranks 2,3,1,4 against 3,4,1,2
+    assert spearman(table.assign(real_delta=-table["real_delta"])) == pytest.approx(-0.4)
+    assert np.isnan(spearman(table.iloc[:3]))  # two changes rank nothing
+    path = tmp_path / "transfer-motion.csv"
+    table.to_csv(path, index=False)
+    transfer_table([path], tmp_path / "t.csv", tmp_path / "t.md", tmp_path / "t.png")
+    assert "| motion | 4 | 0.40 | 50.0 | 40.0 |" in (tmp_path / "t.md").read_text()
+    assert (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_chosen_settings_reads_the_one_winner_or_says_how_to_fix_it(tmp_path):
+    path = tmp_path / "msdoas.csv"
+    rows = [{"variant": "msdoas", "trial": 0, "settings": json.dumps({"max_age": 30}),
+             "chosen": False},
+            {"variant": "msdoas", "trial": 1, "settings": json.dumps({"max_age": 60}),
+             "chosen": True}]
+    pd.DataFrame(rows).to_csv(path, index=False)
+    assert chosen_settings(path, "msdoas") == {"max_age": 60}
+    with pytest.raises(MsdoasError, match="0 chosen rows for ssdoas.*rerun the tune target"):
+        chosen_settings(path, "ssdoas")

@@ -487,6 +487,21 @@ def _downloaded_layout(tmp_path: Path, real_root: Path) -> Path:
     return root
 
 
+def test_a_real_root_tracks_with_the_settings_tuned_on_its_learning_halves(tmp_path,
+                                                                          real_root):
+    """use_tuned auto: each track job of a real root takes its variant's tune table (chosen
+    on the learning halves) and passes it on; use_tuned false tracks with config.yaml's."""
+    config = tmp_path / "downloaded.yaml"
+    config.write_text(yaml.safe_dump({"dataset": {"root": str(_downloaded_layout(tmp_path,
+                                                                                  real_root))}}))
+    out = snakemake(tmp_path, "-n", "-p", "all", "--configfile", str(config))
+    assert job_counts(out.stdout)["tune_tracker"] == 3
+    assert out.stdout.count("--tuned results/tuning/msdoas.csv") == 3  # 3 tracked copies
+    off = snakemake(tmp_path, "-n", "-p", "all", "--configfile", str(config),
+                    "--config", "tracker={use_tuned: false}")
+    assert "tune_tracker" not in job_counts(off.stdout) and "--tuned" not in off.stdout
+
+
 def test_the_half_protocol_runs_end_to_end_on_real_sequences(tmp_path, real_root):
     """MOT17 val-half on real sequences with the small settings: learn from the first
     halves, track and score the second halves (IDP/IDR in the table), submit the test

@@ -17,6 +17,7 @@ UNIQUE_BY_BASE = pipeline.by_base(LEARNING_SEQUENCES)
 CROPS = expand("results/crops/{seq}.parquet", seq=list(UNIQUE_BY_BASE))
 FEATURES = expand("results/features/{seq}.parquet", seq=list(UNIQUE_BY_BASE))
 SYNTHETIC = pipeline.is_synthetic(config)
+USE_TUNED = pipeline.uses_tuned_settings(config)  # track jobs take tune's winners
 SYNTH_ROOT = pipeline.SYNTH_ROOT
 DETECTORS = config["synth"]["detectors"]
 PREVIEWS = expand("results/preview/{seq}.jpg",
@@ -79,13 +80,20 @@ def appearance_options(input, feature_files):
 
 
 def tracking_inputs(wildcards):
-    return appearance_inputs(wildcards.variant,
-                             f"results/detections/{TRACKED[wildcards.seq].base}")
+    """What the variant needs, and its tune winners where tracker.use_tuned applies."""
+    inputs = appearance_inputs(wildcards.variant,
+                               f"results/detections/{TRACKED[wildcards.seq].base}")
+    if USE_TUNED:
+        inputs["tuned"] = f"results/tuning/{wildcards.variant}.csv"
+    return inputs
 
 
 def tracking_options(wildcards, input):
     ref = TRACKED[wildcards.seq]
-    return appearance_options(input, [f"results/detections/{ref.base}/{ref.name}.parquet"])
+    options = appearance_options(input, [f"results/detections/{ref.base}/{ref.name}.parquet"])
+    if "tuned" in input.keys():
+        options += f" --tuned {shlex.quote(str(input.tuned))}"
+    return options
 
 
 def tuning_inputs(wildcards):
@@ -103,3 +111,30 @@ def tuning_inputs(wildcards):
 def tuning_options(wildcards, input):
     return appearance_options(input, [f"results/detections/{ref.base}/{ref.name}.parquet"
                                       for ref in VALIDATION_SEQUENCES])
+
+
+def transfer_inputs(wildcards):
+    """tune's inputs, the real sequences' gt and their detection features."""
+    if not real_tracked():
+        raise ValueError("transfer: name real sequences with gt in tracker.real_sequences, "
+                         "e.g. --config tracker='{real_sequences: [/data/TUD-Campus]}'")
+    inputs = tuning_inputs(wildcards)
+    inputs["real_gt"] = [ref.gt for ref in real_tracked()]
+    if "detections" in inputs:
+        inputs["detections"] = sorted({*inputs["detections"],
+                                       *(f"results/detections/{r.base}" for r in real_tracked())})
+    return inputs
+
+
+def transfer_options(wildcards, input):
+    options = tuning_options(wildcards, input)
+    if "detections" in input.keys():
+        options += " --real-detections " + " ".join(
+            shlex.quote(f"results/detections/{ref.base}/{ref.name}.parquet")
+            for ref in real_tracked())
+    return options
+
+
+def real_tracked():
+    """The tracked real sequences (tracker.real_sequences): the transfer check's."""
+    return [ref for ref in TRACKED.values() if ref.split == "real"]

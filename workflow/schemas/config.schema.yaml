@@ -302,6 +302,9 @@ properties:
         # properties: one per variant, each the association keys above (load_schema fills them in)
       bf16: {description: "The MS-DoAS head's LSTM over all tracks in bf16: auto (where the CPU has it natively), true, false.", enum: [auto, true, false]}
       overlay_frames: {description: Frames of the overlay video., type: integer, minimum: 1}
+      use_tuned:
+        description: "Track with the tune target's winners (results/tuning/<variant>.csv, chosen on the validation sequences: under the half protocol the learning halves) over the configured values of the tuning.grid keys. auto: for a real root under the half protocol; true: always; false: never (track with the configured values)."
+        enum: [auto, true, false]
   interpolation:
     description: "Offline variants: an online variant's track files with their short gaps filled (ByteTrack's and BoT-SORT's post-process), written as results/tracking/<variant>-interpolated/ and scored beside the online variants. Optional: without it, none."
     type: object
@@ -323,3 +326,9 @@ properties:
         type: object
       rounds: {description: "Coordinate-descent passes over the grid (a pass that changes nothing ends it).", type: integer, minimum: 1, maximum: 10}
       min_gain: {description: "HOTA gain (a fraction: 0.001 is 0.1 points) a changed value must beat on the validation sequences to be kept; smaller gains are their noise. 0: any gain, IDF1 breaking ties.", type: number, minimum: 0, maximum: 0.1}
+      transfer_variants:
+        description: "Variants of the transfer target (not in all): each grid value changed alone from the variant's configured settings, scored on the validation sequences and on tracker.real_sequences (results/tuning/transfer.csv)."
+        type: array
+        items: {}  # enum: the tracker's variants (load_schema fills it in)
+        minItems: 1
+        uniqueItems: true
