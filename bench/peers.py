@@ -1,14 +1,27 @@
 """Published trackers on msdoas's own detections, scored with msdoas's own metrics.
 
-    python bench/peers.py [--sequence-dirs DIR ...] [--detections DIR] [--ours DIR]
-                          [--out DIR] [--peers NAME ...] [--venv DIR] [--threads 1]
-                          [--score-only]
+    python bench/peers.py [--root DIR | --sequence-dirs DIR ... [--frame-ranges RANGE ...]]
+                          [--detections DIR] [--ours DIR] [--out DIR] [--peers NAME ...]
+                          [--venv DIR] [--threads 1] [--score-only]
 
 With no arguments: the test sequences of the default pipeline (``results/data/SYN17/test/*``),
-``results/detections``, ``results/tracking`` and ``results/bench``. Not a test and not part of
-the pipeline: it asserts nothing. Writes ``<out>/peers.csv``, ``<out>/peers.md`` (one row per
-tracker: HOTA, IDF1, MOTA, IDsw, frames/s, kind; sorted by HOTA) and ``<out>/peers.png`` (HOTA
-and IDF1 bars, msdoas's variants highlighted), each written to a temporary name and renamed.
+whole, ``results/detections``, ``results/tracking`` and ``results/bench``. Not a test and not
+part of the pipeline: it asserts nothing.
+
+**Which frames.** ``--frame-ranges`` gives one ``FIRST:LAST`` (or ``all``) per
+``--sequence-dirs`` entry, as msdoas's own ``--frame-ranges``: every tracker then tracks only
+those frames of that sequence and is scored on them alone (its gt cut to them, as the
+pipeline's score tables cut it). ``--root DIR`` (a MOTChallenge root, e.g. MOT17 as downloaded,
+with ``train/`` and ``test/``) takes the sequences and ranges the pipeline tracks for
+``dataset.root: DIR`` (config.yaml's other settings, :func:`msdoas.pipeline.tracked_sequences`),
+keeping those with gt: under the half protocol, the second half of every train sequence, so the
+peers are scored on the same frames as the pipeline's ``results/tracking`` of that root (run
+the pipeline on it first for ``--detections`` and ``--ours``).
+
+Writes ``<out>/peers.csv``, ``<out>/peers.md`` (one row per tracker: HOTA, IDF1, MOTA, IDsw,
+frames/s, kind; sorted by HOTA; its header says which frames were tracked when ranges are
+given) and ``<out>/peers.png`` (HOTA and IDF1 bars, msdoas's variants highlighted), each
+written to a temporary name and renamed.
 
 **Two roles, two venvs.** The peers need ``opencv-python``, which clashes with the project's
 ``opencv-python-headless``, so they live in a venv of their own (``--venv``, default
@@ -24,8 +37,11 @@ detection-feature Parquet files (schema in :mod:`msdoas.features`) itself.
 
 **What every peer sees.** The whole det.txt of each sequence, every frame from 1 to seqLength
 (frames without detections too, so tracks age), each library applying its own default score
-thresholds; boxes as ``x1,y1,x2,y2`` in 0-based pixels (det.txt's 1-based ``x,y`` minus one, so
-that boxes and image pixels agree for camera-motion compensation), written back 1-based.
+thresholds; with a range ``FIRST:LAST``, a tracker made fresh at FIRST, fed every frame from
+FIRST to LAST and only the det.txt rows (and their features) of those frames, its results
+written with the original frame numbers; boxes as ``x1,y1,x2,y2`` in 0-based pixels
+(det.txt's 1-based ``x,y`` minus one, so that boxes and image pixels agree for camera-motion
+compensation), written back 1-based.
 Scores: DPM scores are SVM margins (negative too), so for ``*-DPM`` sequences they go through a
 sigmoid for the peers (boxmot refuses scores outside [0, 1]); FRCNN and SDP scores are already
 in [0, 1] and pass unchanged. Every tracker runs at its constructor defaults; the only options
@@ -159,6 +175,25 @@ def write_atomic(path: Path, data: str | bytes) -> None:
             os.unlink(tmp)
 
 
+def parse_range(text: str) -> tuple[int, int] | None:
+    """``FIRST:LAST`` -> (FIRST, LAST), ``all`` -> None: the syntax of
+    :func:`msdoas.mot.sequences.parse_frame_range` (repeated here because the peers venv
+    cannot import msdoas)."""
+    if text == "all":
+        return None
+    first, sep, last = text.partition(":")
+    if not sep or not first.isdigit() or not last.isdigit() or int(first) > int(last) \
+            or int(first) < 1:
+        raise ValueError(f"a frame range is FIRST:LAST with 1 <= FIRST <= LAST, or all; "
+                         f"not {text!r}")
+    return int(first), int(last)
+
+
+def format_range(frames: tuple[int, int] | None) -> str:
+    """The inverse of :func:`parse_range`, as the command line passes a range."""
+    return "all" if frames is None else f"{frames[0]}:{frames[1]}"
+
+
 def split_detector(name: str) -> tuple[str, str | None]:
     """``SYN-08-DPM`` -> (``SYN-08``, ``DPM``), as :func:`msdoas.mot.sequences.split_detector` does
     (repeated here because the peers venv cannot import msdoas)."""
@@ -241,6 +276,8 @@ def run_in_venv(python: Path, args: argparse.Namespace) -> None:
                "--detections", str(args.detections), "--out", str(args.out),
                "--threads", str(args.threads), "--peers", *args.peers,
                "--sequence-dirs", *map(str, args.sequence_dirs)]
+    if args.frame_ranges is not None:  # plain strings: the peers role parses them itself
+        command += ["--frame-ranges", *map(format_range, args.frame_ranges)]
     env = dict(os.environ, PYTHONNOUSERSITE="1")
     env.pop("PYTHONPATH", None)  # nothing of the project venv leaks into the peers one
     for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
@@ -452,21 +489,40 @@ def features_path(detections: Path, sequence: str) -> Path:
     return detections / split_detector(sequence)[0] / f"{sequence}.parquet"
 
 
-def track_sequence(name: str, folder: Path, detections: Path, out: Path) -> tuple[int, float]:
-    """Run one peer over one sequence, write its results file; (frames, update seconds)."""
+def range_rows(det: np.ndarray, frames: tuple[int, int]) -> np.ndarray:
+    """The indices of the det.txt rows inside ``frames`` (FIRST, LAST), in file order: the
+    same indices select their feature rows (row i of the Parquet file = det.txt line i)."""
+    frame = det[:, 0]
+    return np.flatnonzero((frame >= frames[0]) & (frame <= frames[1]))
+
+
+def track_sequence(name: str, folder: Path, detections: Path, out: Path,
+                   frames: tuple[int, int] | None = None) -> tuple[int, float]:
+    """Run one peer over one sequence (only ``frames``, FIRST..LAST, when given: the tracker
+    starts at FIRST and sees only the det.txt rows of those frames), write its results file
+    with the original frame numbers; (frames tracked, update seconds)."""
     peer = PEERS[name]
     info = read_seqinfo(folder)
+    first, last = frames or (1, info.length)
+    if last > info.length:
+        raise SystemExit(f"{folder}: frame range {first}:{last} past its seqLength "
+                         f"{info.length}")
     det = read_det(folder / "det" / "det.txt")
+    # the features are checked against the whole det.txt, then cut with it
     features = read_features(features_path(detections, info.name), det) if peer.embeddings \
         else None
+    if frames is not None:
+        keep = range_rows(det, frames)
+        det = det[keep]
+        features = None if features is None else features[keep]
     boxes = np.column_stack([det[:, 2:4] - 1, det[:, 2:4] - 1 + det[:, 4:6]])  # 0-based xyxy
     scores = peer_scores(det[:, 6], info.name)
     rows_of = {}
     for row, frame in enumerate(det[:, 0].astype(int)):
         rows_of.setdefault(frame, []).append(row)
     adapter = ADAPTERS[peer.library](peer, info.frame_rate)
-    frames, parsed, seconds = list(range(1, info.length + 1)), [], 0.0
-    for frame in frames:
+    tracked, parsed, seconds = list(range(first, last + 1)), [], 0.0
+    for frame in tracked:
         rows = np.asarray(rows_of.get(frame, []), dtype=np.int64)
         image = read_image(info, frame) if peer.image else None
         prepared = adapter.prepare(boxes[rows], scores[rows],
@@ -475,12 +531,12 @@ def track_sequence(name: str, folder: Path, detections: Path, out: Path) -> tupl
         out_frame = adapter.update(prepared, image)
         seconds += time.perf_counter() - started
         parsed.append(adapter.parse(out_frame))
-    text, dropped = results_text(frames, parsed)
+    text, dropped = results_text(tracked, parsed)
     write_atomic(out / "results" / name / f"{info.name}.txt", text)
     if dropped:
         log.warning("%s %s: %d rows with a box under %.2f px dropped", name, info.name,
                     dropped, MIN_SIZE)
-    return info.length, seconds
+    return len(tracked), seconds
 
 
 def limit_threads(threads: int) -> None:
@@ -500,8 +556,9 @@ def run_peers(args: argparse.Namespace) -> None:
     for name in args.peers:
         frames = seconds = 0.0
         started = time.perf_counter()
-        for folder in args.sequence_dirs:
-            n, s = track_sequence(name, Path(folder), Path(args.detections), Path(args.out))
+        for folder, frames in zip(args.sequence_dirs, ranges_of(args)):
+            n, s = track_sequence(name, Path(folder), Path(args.detections), Path(args.out),
+                                  frames)
             frames, seconds = frames + n, seconds + s
         wall = time.perf_counter() - started
         speed["peers"][name] = {"frames": int(frames), "update_s": seconds,
@@ -517,34 +574,50 @@ LOG_LINE = re.compile(r": (\d+) frames, .*association (\d+(?:\.\d+)?) frames/s")
 METRICS = ("HOTA", "IDF1", "MOTA", "IDsw")
 
 
-def load_sequences(folders: list[Path]) -> tuple[list, dict]:
-    """The sequences that have gt (the others cannot be scored) and their gt, read once."""
-    from msdoas.mot.sequences import load_sequence
-    sequences, gts = [], {}
-    for folder in folders:
+def load_sequences(folders: list[Path], frame_ranges: list | None = None
+                   ) -> tuple[list, dict, dict]:
+    """The sequences that have gt (the others cannot be scored), their gt read once and cut
+    to each one's frame range (as :func:`msdoas.metrics.scoring.score_tracking` cuts it),
+    and those ranges by name (None: all frames)."""
+    from msdoas.mot.sequences import cut_frames, load_sequence
+    frame_ranges = frame_ranges or [None] * len(folders)
+    if len(frame_ranges) != len(folders):
+        raise SystemExit(f"{len(frame_ranges)} frame ranges for {len(folders)} sequences")
+    sequences, gts, ranges = [], {}, {}
+    for folder, frames in zip(folders, frame_ranges):
         seq = load_sequence(folder)
         if not seq.has_gt:
             log.info("%s: no gt, not scored", seq.name)
             continue
+        if frames is not None and frames[1] > seq.info.seq_length:
+            raise SystemExit(f"{folder}: frame range {format_range(frames)} past its "
+                             f"seqLength {seq.info.seq_length}")
         sequences.append(seq)
-        gts[seq.name] = seq.read_gt()
+        gts[seq.name] = cut_frames(seq.read_gt(), frames)
+        ranges[seq.name] = frames
     if not sequences:
         raise SystemExit("none of the --sequence-dirs has gt/gt.txt: nothing to score")
-    return sequences, gts
+    return sequences, gts, ranges
 
 
-def overall(results_dir: Path, sequences: list, gts: dict) -> dict | None:
+def overall(results_dir: Path, sequences: list, gts: dict, ranges: dict | None = None
+            ) -> dict | None:
     """HOTA, IDF1, MOTA, IDsw over all sequences (the OVERALL row of
-    :func:`msdoas.metrics.scoring.mot_summary`), or None when a sequence's results are missing."""
+    :func:`msdoas.metrics.scoring.mot_summary`), or None when a sequence's results are missing.
+    Results are read with the sequence's full seqLength and cut to its range in ``ranges``
+    (the gts already are), as the pipeline's score tables do."""
     from msdoas.metrics.scoring import mot_summary
     from msdoas.mot.formats import read_results
+    from msdoas.mot.sequences import cut_frames
+    ranges = ranges or {}
     pairs = {}
     for seq in sequences:
         path = results_dir / f"{seq.name}.txt"
         if not path.is_file():
             log.warning("%s: missing, %s not scored", path, results_dir.name)
             return None
-        pairs[seq.name] = (gts[seq.name], read_results(path, seq.info.seq_length))
+        pairs[seq.name] = (gts[seq.name], cut_frames(read_results(path, seq.info.seq_length),
+                                                     ranges.get(seq.name)))
     row = mot_summary(pairs).loc["OVERALL"]
     return {name: float(row[name]) for name in METRICS}
 
@@ -563,25 +636,26 @@ def ours_speed(logs: Path, variant: str, sequences: list) -> float | None:
     return frames / seconds if seconds else None
 
 
-def score_all(args: argparse.Namespace) -> tuple[list[dict], list]:
+def score_all(args: argparse.Namespace) -> tuple[list[dict], list, dict]:
     """One row per tracker: our variants (every folder under --ours with results for all
-    scored sequences) and the peers asked for, sorted by HOTA."""
+    scored sequences) and the peers asked for, sorted by HOTA; the scored sequences and
+    their frame ranges."""
     from msdoas.tracking.interpolation import INTERPOLATED_SUFFIX
-    sequences, gts = load_sequences(args.sequence_dirs)
+    sequences, gts, ranges = load_sequences(args.sequence_dirs, ranges_of(args))
     speed_path = args.out / "results" / "speed.json"
     speed = json.loads(speed_path.read_text())["peers"] if speed_path.is_file() else {}
     logs = args.ours.parent / "logs" / "tracking"
     rows = []
     variants = sorted(p for p in args.ours.iterdir() if p.is_dir()) if args.ours.is_dir() else []
     for folder in variants:
-        scored = overall(folder, sequences, gts)
+        scored = overall(folder, sequences, gts, ranges)
         if scored is not None:
             offline = ", offline" if folder.name.endswith(INTERPOLATED_SUFFIX) else ""
             rows.append(dict(tracker=f"{folder.name} (ours{offline})", key=folder.name,
                              kind=OURS,
                              **scored, frames_per_s=ours_speed(logs, folder.name, sequences)))
     for name in args.peers:
-        scored = overall(args.out / "results" / name, sequences, gts)
+        scored = overall(args.out / "results" / name, sequences, gts, ranges)
         if scored is not None:
             rows.append(dict(tracker=PEERS[name].label, key=name, kind=PEERS[name].kind,
                              **scored, frames_per_s=speed.get(name, {}).get("frames_per_s")))
@@ -589,7 +663,7 @@ def score_all(args: argparse.Namespace) -> tuple[list[dict], list]:
     for row in rows:
         log.info("%-40s HOTA %.1f IDF1 %.1f MOTA %.1f IDsw %d", row["tracker"],
                  100 * row["HOTA"], 100 * row["IDF1"], 100 * row["MOTA"], row["IDsw"])
-    return rows, sequences
+    return rows, sequences, ranges
 
 
 # --------------------------------------------------------------------------- project role: report
@@ -607,12 +681,36 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     write_atomic(path, table.to_csv(index=False))
 
 
-def write_markdown(path: Path, rows: list[dict], sequences: list, threads: int) -> None:
+def tracked_frames(sequences: list, ranges: dict) -> str:
+    """Which frames were tracked, in words: ``whole sequences``, ``second halves (half
+    protocol)`` when every range is its sequence's tracked half
+    (:func:`msdoas.mot.sequences.halves`), else each sequence's range."""
+    from msdoas.mot.sequences import halves
+    chosen = [ranges.get(seq.name) for seq in sequences]
+    if all(frames is None for frames in chosen):
+        return "whole sequences"
+    lengths = [seq.info.seq_length for seq in sequences]
+    if all(length >= 4 and frames == halves(length)[1]
+           for frames, length in zip(chosen, lengths)):
+        return "second halves (half protocol: frames L//2+2..L of each, L its seqLength)"
+    return ", ".join(f"{seq.name} {format_range(frames)}"
+                     for seq, frames in zip(sequences, chosen))
+
+
+def write_markdown(path: Path, rows: list[dict], sequences: list, threads: int,
+                   ranges: dict | None = None) -> None:
     """The table with what it was measured on, so the numbers travel with their context."""
+    ranges = ranges or {}
+    if any(ranges.get(seq.name) is not None for seq in sequences):
+        fed = (f"tracked frames: {tracked_frames(sequences, ranges)}; each tracker started "
+               "fresh at a range's first frame and fed the det.txt rows of its frames only, "
+               "gt cut to them")
+    else:
+        fed = "each tracker fed the whole det.txt"
     lines = [
         "# Published trackers and msdoas on the same detections", "",
-        f"{len(sequences)} sequences ({sequences[0].name} ... {sequences[-1].name}), each "
-        "tracker fed the whole det.txt; scored with `msdoas.metrics.scoring.mot_summary` "
+        f"{len(sequences)} sequences ({sequences[0].name} ... {sequences[-1].name}), {fed}; "
+        "scored with `msdoas.metrics.scoring.mot_summary` "
         "(TrackEval's HOTA, IDF1, MOTA and IDsw, all sequences combined). Peers at their "
         "library defaults (frame_rate from seqinfo.ini where a tracker takes one); "
         "DPM scores through a sigmoid for the peers; re-id peers fed our detection features "
@@ -669,11 +767,11 @@ def write_chart(path: Path, rows: list[dict]) -> None:
 
 def report(args: argparse.Namespace) -> None:
     """Score everything and write the three outputs."""
-    rows, sequences = score_all(args)
+    rows, sequences, ranges = score_all(args)
     if not rows:
         raise SystemExit("no tracker had results for every sequence: nothing to report")
     write_csv(args.out / "peers.csv", rows)
-    write_markdown(args.out / "peers.md", rows, sequences, args.threads)
+    write_markdown(args.out / "peers.md", rows, sequences, args.threads, ranges)
     write_chart(args.out / "peers.png", rows)
     log.info("wrote %s, peers.md and peers.png", args.out / "peers.csv")
 
@@ -691,11 +789,52 @@ def default_sequences() -> list[Path]:
     return found
 
 
+def root_sequences(root: Path) -> tuple[list[Path], list]:
+    """The sequences (with gt) and frame ranges the pipeline tracks for ``dataset.root:
+    root`` (config.yaml otherwise): :func:`msdoas.pipeline.tracked_sequences`, the project
+    role only (the peers venv has no msdoas)."""
+    from msdoas.config import load_config
+    from msdoas.pipeline import tracked_sequences
+    config = load_config()
+    config["dataset"]["root"] = str(root)
+    try:
+        refs = tracked_sequences(config)
+    except (ValueError, OSError) as exc:
+        raise SystemExit(f"--root {root}: {exc}") from None
+    for ref in refs:
+        if not ref.has_gt:
+            log.info("%s: no gt, not benchmarked", ref.name)
+    refs = [ref for ref in refs if ref.has_gt]
+    if not refs:
+        raise SystemExit(f"--root {root}: the pipeline tracks no sequence with gt there")
+    return [Path(ref.path) for ref in refs], [ref.frames for ref in refs]
+
+
+def ranges_of(args: argparse.Namespace) -> list:
+    """One frame range (or None: all) per ``--sequence-dirs`` entry."""
+    return args.frame_ranges or [None] * len(args.sequence_dirs)
+
+
+def _range(text: str) -> tuple[int, int] | None:
+    try:
+        return parse_range(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    """Both roles share one parser, so the parent hands the child its own flags."""
+    """Both roles share one parser, so the parent hands the child its own flags (``--root``
+    resolved into ``--sequence-dirs`` and ``--frame-ranges`` first)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequence-dirs", nargs="+", type=Path,
                         help="MOTChallenge sequence folders (default: results/data/SYN17/test/*)")
+    parser.add_argument("--frame-ranges", nargs="+", type=_range, metavar="FIRST:LAST",
+                        help="FIRST:LAST or all, one per --sequence-dirs entry: only those "
+                             "frames are tracked and scored (default: all frames of each)")
+    parser.add_argument("--root", type=Path,
+                        help="a MOTChallenge root (train/, test/): the sequences with gt and "
+                             "the frames the pipeline tracks for it (the half protocol: "
+                             "second halves of train/)")
     parser.add_argument("--detections", type=Path, default=REPO / "results" / "detections",
                         help="the pipeline's detection features: <base>/<SEQ>.parquet")
     parser.add_argument("--ours", type=Path, default=REPO / "results" / "tracking",
@@ -710,8 +849,23 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="score the results already under --out, run no peer")
     parser.add_argument("--run-peers", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.root is not None:
+        if args.sequence_dirs is not None or args.frame_ranges is not None:
+            parser.error("--root chooses the sequences and frames: give it without "
+                         "--sequence-dirs and --frame-ranges")
+        if args.run_peers:
+            parser.error("--root is resolved before the peers role")
+        args.sequence_dirs, args.frame_ranges = root_sequences(args.root)
     if args.sequence_dirs is None:
+        if args.frame_ranges is not None:
+            parser.error("--frame-ranges needs --sequence-dirs (one range per folder)")
         args.sequence_dirs = default_sequences()
+    if args.frame_ranges is not None:
+        if len(args.frame_ranges) != len(args.sequence_dirs):
+            parser.error(f"--frame-ranges: {len(args.frame_ranges)} given for "
+                         f"{len(args.sequence_dirs)} --sequence-dirs entries (one each)")
+        if all(frames is None for frames in args.frame_ranges):
+            args.frame_ranges = None  # all frames of each: the default
     return args
 
 

@@ -151,34 +151,40 @@ def test_merge_into_front_swallows_the_far_person():
     dropped and the near box grows to the union; merging off or a small overlap: nothing."""
     full = np.array([[100, 100, 199, 399], [120, 90, 219, 389.]])  # IoU 0.63; 0 is nearer
     frames = np.array([1, 1])
+    both = np.array([True, True])
     profile = PROFILES["FRCNN"]
-    dropped, union = _merge_into_front(full, full[:, 3], frames, np.array([True, True]),
-                                       profile)
+    dropped, union = _merge_into_front(full, full[:, 3], frames, both, both, profile)
     assert dropped.tolist() == [False, True]
     np.testing.assert_array_equal(union[0], [100, 90, 219, 399])
-    dropped, _ = _merge_into_front(full, full[:, 3], frames, np.array([True, False]), profile)
-    assert not dropped.any()  # the near person never merges into the far one
-    dropped, _ = _merge_into_front(full, full[:, 3], np.array([1, 2]), np.array([True, True]),
+    dropped, _ = _merge_into_front(full, full[:, 3], frames, both, np.array([True, False]),
                                    profile)
+    assert not dropped.any()  # the near person never merges into the far one
+    dropped, _ = _merge_into_front(full, full[:, 3], np.array([1, 2]), both, both, profile)
     assert not dropped.any()  # different frames
     apart = np.array([[100, 100, 199, 399], [180, 90, 279, 389.]])  # IoU 0.1
-    dropped, union = _merge_into_front(apart, apart[:, 3], frames, np.array([True, True]),
-                                       profile)
+    dropped, union = _merge_into_front(apart, apart[:, 3], frames, both, both, profile)
     assert not dropped.any()
     np.testing.assert_array_equal(union, apart)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a far person merges into a nearer one even when "
-                   "the nearer one is missed, so both vanish (merging = hit of the far person "
-                   "only; the front person's hit is not checked)")
 def test_merge_needs_a_detected_front_person():
     """With the front person missed there is no box to merge into: the far, detected person
-    should keep its own box (``merging`` carries only the far person's hit)."""
+    keeps its own box."""
     full = np.array([[100, 100, 199, 399], [120, 90, 219, 389.]])
-    merging = np.array([False, True])  # front missed (hit False), far found and merging
-    dropped, _ = _merge_into_front(full, full[:, 3], np.array([1, 1]), merging,
+    found = np.array([False, True])  # front missed, far found and merging
+    dropped, _ = _merge_into_front(full, full[:, 3], np.array([1, 1]), found, found,
                                    dataclasses.replace(PROFILES["FRCNN"], merge_rate=1.0))
     assert not dropped[1]
+
+
+def test_a_merge_chain_grows_the_front_box_by_the_whole_chain():
+    """C merges into B, then B (grown) into A: A's box covers C too."""
+    full = np.array([[100, 100, 199, 399], [115, 95, 214, 389.], [130, 90, 229, 379.]])
+    on = np.ones(3, bool)
+    dropped, union = _merge_into_front(full, full[:, 3], np.ones(3, int), on, on,
+                                       PROFILES["FRCNN"])
+    assert dropped.tolist() == [False, True, True]
+    np.testing.assert_array_equal(union[0], [100, 90, 229, 399])
 
 
 def overlapping_pair(frames: int) -> pd.DataFrame:
@@ -192,8 +198,8 @@ def overlapping_pair(frames: int) -> pd.DataFrame:
 
 
 def test_detect_merge_rate_one_gives_one_box_covering_both():
-    """merge_rate 1: nearly every frame has one box, and it overlaps both people (IoU >= 0.3
-    each, a merged box in the realism statistics)."""
+    """merge_rate 1: nearly every frame has one box, as wide as the pair's union (120 px,
+    against 100 px for one person) and overlapping both people at IoU >= 0.3."""
     frames = 200
     objects = overlapping_pair(frames)
     profile = dataclasses.replace(PROFILES["FRCNN"], merge_rate=1.0, **QUIET)
@@ -201,20 +207,21 @@ def test_detect_merge_rate_one_gives_one_box_covering_both():
     per_frame = det.groupby("frame").size().reindex(range(1, frames + 1), fill_value=0)
     assert (per_frame == 1).mean() >= 0.9
     assert (per_frame <= 1).all()
+    assert det["w"].median() > 110
     assert merged_count(gt_of(objects), det) >= 0.9 * len(det)
 
 
 def test_detect_merge_rate_zero_gives_two_boxes():
-    """merge_rate 0 and no suppression: both people get their own box in nearly every frame,
-    and no box covers both."""
+    """merge_rate 0 and no suppression: both people get their own, person-wide box in nearly
+    every frame."""
     frames = 200
     objects = overlapping_pair(frames)
     profile = dataclasses.replace(PROFILES["FRCNN"], merge_rate=0.0, nms_iou=1.0, **QUIET)
     det = detect(objects, camera(frames), frames, profile, np.random.default_rng(1), 30.0)
     per_frame = det.groupby("frame").size().reindex(range(1, frames + 1), fill_value=0)
     assert (per_frame == 2).mean() >= 0.85
-    s = statistics([match_sequence(gt_of(objects), det, -np.inf)])
-    assert s["recall"] > 0.85
+    assert det["w"].median() < 106
+    assert statistics([match_sequence(gt_of(objects), det, -np.inf)])["recall"] > 0.85
 
 
 # --- detect ---------------------------------------------------------------------------------

@@ -111,13 +111,14 @@ def _recall(profile: DetectorProfile, visibility: np.ndarray, visible_h: np.ndar
 
 
 def _merge_into_front(full: np.ndarray, foot: np.ndarray, frames: np.ndarray,
-                      merging: np.ndarray, profile: DetectorProfile) -> tuple[np.ndarray,
-                                                                              np.ndarray]:
+                      found: np.ndarray, merging: np.ndarray, profile: DetectorProfile
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Boxes of people swallowed by a nearer neighbour: (rows dropped, union boxes per row).
 
-    Within a frame, a person whose box overlaps a nearer (lower-footed) person's box at IoU
-    >= ``merge_overlap`` and whose merge state is on disappears into that person's box,
-    which grows to cover both."""
+    Within a frame, a person whose box overlaps a nearer (lower-footed), found person's box
+    at IoU >= ``merge_overlap`` and whose merge state is on disappears into that person's
+    box, which grows to cover both (far people first, so a chain grows the front box by the
+    whole chain)."""
     dropped = np.zeros(len(full), bool)
     union = full.copy()
     for rows in pd.Series(np.arange(len(full))).groupby(frames).indices.values():
@@ -128,13 +129,14 @@ def _merge_into_front(full: np.ndarray, foot: np.ndarray, frames: np.ndarray,
         np.fill_diagonal(overlap, 0)
         for k in np.argsort(foot[rows]):  # far people first
             front = np.flatnonzero((overlap[k] >= profile.merge_overlap)
-                                   & (foot[rows] > foot[rows[k]]) & ~dropped[rows])
+                                   & (foot[rows] > foot[rows[k]]) & found[rows]
+                                   & ~dropped[rows])
             if not merging[rows[k]] or dropped[rows[k]] or not len(front):
                 continue
             target = rows[front[np.argmax(overlap[k, front])]]
             dropped[rows[k]] = True
-            union[target, :2] = np.minimum(union[target, :2], full[rows[k], :2])
-            union[target, 2:] = np.maximum(union[target, 2:], full[rows[k], 2:])
+            union[target, :2] = np.minimum(union[target, :2], union[rows[k], :2])
+            union[target, 2:] = np.maximum(union[target, 2:], union[rows[k], 2:])
     return dropped, union
 
 
@@ -153,7 +155,7 @@ def _person_boxes(objects: pd.DataFrame, fps: float, profile: DetectorProfile,
     pull = profile.visible_pull
     box = (1 - pull) * full + pull * vis
     dropped, merged = _merge_into_front(
-        box, box[:, 3], seen["frame"].to_numpy(),
+        box, box[:, 3], seen["frame"].to_numpy(), hit,
         hit & (merge_state < ndtri(profile.merge_rate)), profile)
     hit &= ~dropped
     box = merged
