@@ -136,6 +136,11 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
                          # so far were bridged (matched again within coast_frames): an
                          # estimate of the coasted boxes' precision; 0: always coast
                          # (step 8 of Tracker.step)
+  coast_at_border: false # ... also where the prediction reaches the image's left or right
+                         # side (false: a lost track there has mostly left the view)
+  appearance_scale: negatives  # negatives: each sequence's DoAS rescaled so that two
+                         # detections of one frame (different people) read as the N2M
+                         # negative margin, online, no labels; none: the embedding's DoAS
   reid: true             # re-identify lost tracks by appearance alone, outside the gate
   reid_similarity: 0.9   # ... where DoAS >= reid_similarity
   reid_radius: 2.0       # ... and the centre is within reid_radius track heights
@@ -144,14 +149,14 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
                          # values above). Precedence: a shared key above that --config or
                          # --configfile changes applies to every variant, over these; a
                          # variant's own value changed there wins for that variant
-    msdoas: {appearance_weight: 0.3, coast_frames: 5, coast_min_hits: 0,
-             coast_min_precision: 0.3, gating: true, max_age: 60, max_cost: 0.7,
+    msdoas: {appearance_weight: 0.4, coast_frames: 8, coast_min_hits: 0,
+             coast_min_precision: 0.0, gating: false, max_age: 30, max_cost: 0.7,
+             min_hits: 2, reid_similarity: 0.8, tentative_iou: 0.5}
+    ssdoas: {appearance_weight: 0.4, coast_frames: 8, coast_min_hits: 0,
+             coast_min_precision: 0.0, gating: true, max_age: 30, max_cost: 0.7,
              min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
-    ssdoas: {appearance_weight: 0.3, coast_frames: 5, coast_min_hits: 0,
-             coast_min_precision: 0.3, gating: true, max_age: 60, max_cost: 0.7,
-             min_hits: 2, reid_similarity: 0.95, tentative_iou: 0.3}
-    motion: {coast_frames: 5, coast_min_hits: 0, coast_min_precision: 0.3, gating: false,
-             max_age: 60, max_cost: 0.7, min_hits: 2, tentative_iou: 0.5}
+    motion: {coast_frames: 8, coast_min_hits: 5, coast_min_precision: 0.0, gating: false,
+             max_age: 30, max_cost: 0.7, min_hits: 2, tentative_iou: 0.5}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)
   use_tuned: auto        # track with the tune target's winners (results/tuning/<variant>.csv)

@@ -10,9 +10,12 @@ replaced, the prose around them is kept. NAME says where a block comes from:
   ``results/tables/NAME.md`` (made by ``snakemake all``; a missing one is an error and
   nothing is written);
 - ``tracklets`` (``results/tracklets/summary.csv``), ``tuning``
-  (``results/tuning/tracker.md``, ``snakemake tune``) and ``peers``
-  (``results/bench/peers.md``, ``bench/peers.py``): optional, a missing file leaves its
-  block as it is and says so;
+  (``results/tuning/tracker.md``, ``snakemake tune``), ``transfer``
+  (``results/tuning/transfer.md``, ``snakemake transfer``), ``realism``
+  (``results/bench/realism.md``, ``bench/realism.py``) and the peers tables ``peers``,
+  ``peers_tud`` and ``peers_half`` (``results/bench/{,tud/,half/}peers.md``,
+  ``bench/peers.py --out results/bench/...``): optional, a missing file leaves its block
+  as it is and says so;
 - ``heads_summary`` and ``tracking_summary``: the README's small tables, from
   ``results/tables/accuracy.csv`` and ``results/tables/mot_comparison.csv``;
 - ``run``: the run the numbers come from: the date, the commit, the CPU, whether it computes
@@ -42,7 +45,9 @@ BLOCK = re.compile(r"(?P<begin><!-- BEGIN generated:(?P<name>[\w.-]+) -->\n)(?P<
                    r"(?P<end><!-- END generated:(?P=name) -->)", re.S)
 TABLES = ("accuracy", "f1", "auc", "mot_comparison", "benchmarks")
 OPTIONAL = {"tracklets": "tracklets/summary.csv", "tuning": "tuning/tracker.md",
-            "peers": "bench/peers.md"}
+            "peers": "bench/peers.md", "realism": "bench/realism.md",
+            "transfer": "tuning/transfer.md", "peers_tud": "bench/tud/peers.md",
+            "peers_half": "bench/half/peers.md"}
 SUMMARIES = {"heads_summary": "tables/accuracy.csv",
              "tracking_summary": "tables/mot_comparison.csv"}
 HEAD_ROWS = ("TR4", "TR5", "SS-DoAS")  # the README's heads: a row label starting so

@@ -157,7 +157,8 @@ STAGES: dict[str, Callable[..., Any]] = {
     "preview": _preview, "crops": _crops, "split": _split,
     "train-embedding": _train_embedding, "embed": _embed, "embed-detections": _embed,
     "tracklets": _tracklets, "tracklet-summary": _tracklets, "train-head": _train_head,
-    "track": _track, "tune": _tune, "transfer": _transfer, "interpolate": _interpolate, "overlay": _overlay,
+    "track": _track, "tune": _tune, "transfer": _transfer, "interpolate": _interpolate,
+    "overlay": _overlay,
 }
 
 

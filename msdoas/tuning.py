@@ -68,6 +68,7 @@ class _Validation:
     det: list[pd.DataFrame]
     features: list[np.ndarray | None]
     frames: list[int]
+    sizes: list[tuple[int, int]] = field(default_factory=list)  # (width, height) of each
 
 
 def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant: str,
@@ -94,6 +95,7 @@ def _load(sequence_dirs: list[Path], features_files: list[Path] | None, variant:
         data.det.append(det[keep].reset_index(drop=True))
         data.features.append(features)
         data.frames.append(last)
+        data.sizes.append((seq.info.im_width, seq.info.im_height))
     return data
 
 
@@ -107,7 +109,7 @@ def _score(data: _Validation, variant: str, settings: TuneSettings, trial: dict[
     pairs = {}
     for k, name in enumerate(data.names):
         tracker_settings = TrackerSettings.from_config({**settings.sequences[name], **trial})
-        tracker = Tracker(tracker_settings, variant, head)
+        tracker = Tracker(tracker_settings, variant, head, data.sizes[k])
         results = track_detections(tracker, data.det[k], data.features[k], data.frames[k])
         pairs[name] = (data.gt[k], results)
     overall = mot_summary(pairs).loc["OVERALL"]

@@ -34,6 +34,7 @@ TYPED = {
     "tracklet-summary": (TrackletSettings, {}),
     "train-head": (HeadSettings, {"train_set": "TR1"}),
     "tune": (TuneSettings, {"sequences": ["SYN-15-DPM", "SYN-15-FRCNN"]}),
+    "transfer": (TuneSettings, {"sequences": ["SYN-15-FRCNN"], "variant": "msdoas"}),
     "track": (TrackerSettings, {"sequence": "SYN-08-FRCNN"}),
     "interpolate": (InterpolationSettings, {}),
 }

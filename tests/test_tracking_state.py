@@ -99,6 +99,20 @@ def test_reported_shows_matched_and_coasted_confirmed_tracks(report_box):
     assert state.reported(TrackerSettings(coast_frames=1))[0].tolist() == [1]
 
 
+def test_coasted_predictions_that_reach_a_side_of_the_image_are_not_reported():
+    state = _lost_scene()  # tracks 1-3 span x 10-29, 60-79 and 110-129
+    settings = TrackerSettings(coast_frames=5)
+    assert state.reported(settings, frame_size=(200, 100))[0].tolist() == [1, 2, 3]
+    # Track 3's prediction crosses the right side of a 125-px image; track 1 is matched,
+    # so its box is reported even where it crosses.
+    assert state.reported(settings, frame_size=(125, 100))[0].tolist() == [1, 2]
+    assert state.reported(settings, frame_size=(25, 100))[0].tolist() == [1]
+    state.mean[1, 0] = 5.0  # track 2's centre at x 5: its box starts left of the image
+    assert state.reported(settings, frame_size=(200, 100))[0].tolist() == [1, 3]
+    at_border = TrackerSettings(coast_frames=5, coast_at_border=True)
+    assert state.reported(at_border, frame_size=(25, 100))[0].tolist() == [1, 2, 3]
+
+
 def test_the_coasting_record_counts_bridged_frames_and_failed_tracks():
     settings = TrackerSettings(coast_frames=2, coast_min_precision=0.5)
     record, state = CoastingRecord(), _born([1, 2, 3, 4])

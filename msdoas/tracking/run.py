@@ -126,7 +126,7 @@ def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: Tracke
         torch.set_num_threads(max(1, threads))
         model = load_head(head)
     embedded = time.perf_counter()
-    tracker = Tracker(settings, variant, model)
+    tracker = Tracker(settings, variant, model, (seq.info.im_width, seq.info.im_height))
     results = track_detections(tracker, det, features, last, progress=progress,
                                desc=f"{variant} {seq.name}")
     done = time.perf_counter()

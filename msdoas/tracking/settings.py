@@ -10,6 +10,9 @@ from msdoas.config import StageSettings
 #: what a matched track reports: its matched detection's box, or the Kalman-corrected box
 #: (which lags a detection it was matched to at a low IoU)
 REPORT_BOXES = ("detection", "kalman")
+#: how a DoAS is read: as the embedding gives it, or rescaled so that the sequence's own
+#: same-frame detection pairs (different people) read as the N2M loss's negative margin
+APPEARANCE_SCALES = ("none", "negatives")
 
 
 @dataclass(frozen=True)
@@ -32,13 +35,18 @@ class TrackerSettings(StageSettings):
     coast_frames: int = 5
     coast_min_hits: int = 0
     coast_min_precision: float = 0.5
+    coast_at_border: bool = False
     reid: bool = True
     reid_similarity: float = 0.9
     reid_radius: float = 2.0
+    appearance_scale: str = "negatives"
     bf16: str | bool = "auto"
     memory: int = 15
 
     def __post_init__(self) -> None:
+        if self.appearance_scale not in APPEARANCE_SCALES:
+            raise ValueError(f"appearance_scale must be one of {APPEARANCE_SCALES}, not "
+                             f"{self.appearance_scale!r}")
         if self.report_box not in REPORT_BOXES:
             raise ValueError(f"report_box must be one of {REPORT_BOXES}, not "
                              f"{self.report_box!r}")

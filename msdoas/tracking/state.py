@@ -74,13 +74,16 @@ class TrackState(RowArrays):
         self.mean, self.cov = kalman.predict(self.mean, self.cov)
         return kalman.projected_cov(self.mean, self.cov)
 
-    def reported(self, settings: TrackerSettings, coast: bool = True
+    def reported(self, settings: TrackerSettings, coast: bool = True,
+                 frame_size: tuple[int, int] | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R,) ids, (R, 4) x y w h boxes and (R,) scores of the confirmed tracks matched in
         this frame (their detections' boxes under ``report_box: detection``, else the Kalman
         means) and, if ``coast``, of those lost for up to ``coast_frames`` frames and matched
         at least ``coast_min_hits`` times, at their predictions: the gt goes on through an
-        occlusion, and most people come out of it where predicted."""
+        occlusion, and most people come out of it where predicted. With ``frame_size``
+        (width, height), a coasted prediction that reaches the left or right side is left out
+        unless ``coast_at_border``: such a person has mostly walked out of the view."""
         coasted = ((self.since_update <= settings.coast_frames)
                    & (self.hits >= settings.coast_min_hits)) if coast else False
         shown = np.flatnonzero(self.confirmed & ((self.since_update == 0) | coasted))
@@ -90,6 +93,10 @@ class TrackState(RowArrays):
             boxes[matched] = self.box[shown][matched]
         # A prediction whose size the velocities drove under a pixel is no person's box.
         sized = matched | (boxes[:, 2:] >= MIN_COASTED_SIZE).all(axis=1)
+        if frame_size is not None and not settings.coast_at_border:
+            # A lost track whose prediction reaches a side of the image has mostly left it.
+            inside = (boxes[:, 0] >= 1) & (boxes[:, 0] + boxes[:, 2] - 1 <= frame_size[0])
+            sized &= matched | inside
         shown, boxes = shown[sized], boxes[sized]
         return self.ids[shown], boxes, self.score[shown]
 

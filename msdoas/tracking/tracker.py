@@ -17,6 +17,7 @@ import numpy as np
 
 from msdoas.boxes import iou, xyah_to_xywh, xywh_to_xyah
 from msdoas.tracking.appearance import make_appearance
+from msdoas.tracking.calibration import NegativeScale
 from msdoas.tracking.kalman import KalmanFilter
 from msdoas.tracking.matching import (assign, association_cost, feasible_pairs,
                                       match_by_iou_among, reidentify, settled_pairs)
@@ -52,11 +53,15 @@ class Tracker:
     """``update(boxes, scores, features) -> [(track_id, box, score)]`` per frame;
     ``appearance``: a strategy of :mod:`~msdoas.tracking.appearance` or a variant name."""
 
-    def __init__(self, settings: TrackerSettings, appearance="msdoas", head=None) -> None:
+    def __init__(self, settings: TrackerSettings, appearance="msdoas", head=None,
+                 frame_size: tuple[int, int] | None = None) -> None:
         if isinstance(appearance, str):
             appearance = make_appearance(appearance, head, settings.memory, settings.bf16)
         self.settings = settings
         self.appearance = appearance
+        self.frame_size = frame_size  # (width, height): coasting stops at the image's sides
+        self.scale = (NegativeScale() if settings.appearance_scale == "negatives"
+                      and appearance.uses_features else None)
         self.kalman = KalmanFilter()
         self.state = TrackState.empty()
         self.coasting = CoastingRecord()
@@ -80,6 +85,8 @@ class Tracker:
         projected_cov = self.state.predict(self.kalman)
         self.appearance.begin_frame(features)
         high = np.flatnonzero(scores >= s.high_score)
+        if self.scale is not None:
+            self.scale.observe(np.asarray(features, np.float32)[high])
         low = np.flatnonzero((scores >= s.low_score) & (scores < s.high_score))
         measured = xywh_to_xyah(boxes)
         overlaps = iou(xyah_to_xywh(self.state.mean), boxes)  # both stages' IoU in one go
@@ -102,7 +109,7 @@ class Tracker:
         # 5. Re-identification: lost tracks against the high-score detections still left,
         #    by appearance alone, within reid_radius track heights of the prediction.
         reid_rows, reid_dets, still_left, left_high = (reidentify(
-            self.state, self.appearance.similarity, still_left, left_high, measured,
+            self.state, self._similarity, still_left, left_high, measured,
             s.reid_radius, s.reid_similarity) if s.reid and self.appearance.uses_features
             else (NONE, NONE, still_left, left_high))
         rows = np.concatenate([rows, new_rows, low_rows, reid_rows])
@@ -116,7 +123,7 @@ class Tracker:
         self._age_and_prune(np.concatenate([still_left, missed]))
         # 8. Report the tracks matched now and, while coasting pays, the lost ones coasted.
         self.on_first_frame = False
-        return self.state.reported(s, self.coasting.pays(s))
+        return self.state.reported(s, self.coasting.pays(s), self.frame_size)
 
     def _first_stage_cost(self, feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray
                           ) -> np.ndarray:
@@ -126,8 +133,14 @@ class Tracker:
         if not self.appearance.uses_features:
             return 1 - overlap
         scored = feasible & ~settled_pairs(feasible, overlap, s.appearance_weight, s.max_cost)
-        similarity = self.appearance.similarity(scored, high)
+        similarity = self._similarity(scored, high)
         return association_cost(similarity, overlap, s.appearance_weight)
+
+    def _similarity(self, feasible: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """The strategy's DoAS, on the sequence's own scale where ``appearance_scale``
+        says so (msdoas.tracking.calibration)."""
+        similarity = self.appearance.similarity(feasible, high)
+        return similarity if self.scale is None else self.scale.apply(similarity)
 
     def _hit(self, rows: np.ndarray, dets: np.ndarray, measured: np.ndarray,
              projected_cov: np.ndarray, scores: np.ndarray, boxes: np.ndarray) -> None:

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 MOTION, SINGLE_SHOT, MULTI_SHOT = "motion", "ssdoas", "msdoas"
 #: tracker settings that only strategies with appearance read
-APPEARANCE_KEYS = ("appearance_weight", "reid", "reid_similarity", "reid_radius")
+APPEARANCE_KEYS = ("appearance_weight", "reid", "reid_similarity", "reid_radius",
+                   "appearance_scale")
 
 
 @dataclass(frozen=True)

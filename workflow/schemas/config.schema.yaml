@@ -292,6 +292,8 @@ properties:
       coast_frames: {description: "Frames a lost confirmed track is still reported, at its Kalman prediction (0: only tracks matched in the frame).", type: integer, minimum: 0}
       coast_min_hits: {description: "Matches a lost track must have had over its life to be coasted (0: every confirmed track); default 0.", type: integer, minimum: 0}
       coast_min_precision: {description: "Coast only while at least this share of the sequence's coasted frames so far were bridged (the track was matched again within coast_frames); 0: always, 0.5: where a coasted box is at least as often right as wrong.", type: number, minimum: 0, maximum: 1}
+      coast_at_border: {description: "Coast a lost track whose prediction reaches the image's left or right side too (false: a track there has mostly left the view; default false).", type: boolean}
+      appearance_scale: {description: "How a DoAS is read (appearance variants): negatives, rescaled per sequence so that the median single-shot DoAS of two detections of one frame (different people) reads as the N2M negative margin 0.3, online and without labels (an embedding learnt elsewhere compresses a new domain); none, as the embedding gives it.", enum: [negatives, none]}
       reid: {description: "Re-identify lost tracks by appearance alone, outside the Kalman gate (appearance variants); default true.", type: boolean}
       reid_similarity: {description: "Smallest DoAS of a re-identification; default 0.9.", type: number, minimum: 0, maximum: 1}
       reid_radius: {description: "Largest distance of a re-identified detection's centre from a lost track's prediction, in track heights; default 2.", type: number, exclusiveMinimum: 0}
