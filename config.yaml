@@ -151,11 +151,11 @@ tracker:                 # online tracking-by-detection (results/tracking/<varia
                          # variant's own value changed there wins for that variant
     msdoas: {appearance_weight: 0.4, coast_frames: 8, coast_min_hits: 0,
              coast_min_precision: 0.0, gating: false, max_age: 30, max_cost: 0.7,
-             min_hits: 2, reid_similarity: 0.8, tentative_iou: 0.5}
-    ssdoas: {appearance_weight: 0.4, coast_frames: 8, coast_min_hits: 0,
+             min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
+    ssdoas: {appearance_weight: 0.5, coast_frames: 8, coast_min_hits: 0,
              coast_min_precision: 0.0, gating: true, max_age: 30, max_cost: 0.7,
              min_hits: 2, reid_similarity: 0.9, tentative_iou: 0.5}
-    motion: {coast_frames: 8, coast_min_hits: 5, coast_min_precision: 0.0, gating: false,
+    motion: {coast_frames: 8, coast_min_hits: 0, coast_min_precision: 0.0, gating: false,
              max_age: 30, max_cost: 0.7, min_hits: 2, tentative_iou: 0.5}
   bf16: auto             # the head's LSTM over the tracks in bf16: auto (where native), true, false
   overlay_frames: 150    # frames of the rendered overlay video (results/figures/)

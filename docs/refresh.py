@@ -37,7 +37,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from msdoas.atomic import write_text_atomic
+from msdoas.atomic import write_bytes_atomic, write_text_atomic
 
 PROJECT = Path(__file__).resolve().parent.parent
 DOCS = ("README.md", "docs/results.md", "docs/performance.md")
@@ -50,6 +50,8 @@ OPTIONAL = {"tracklets": "tracklets/summary.csv", "tuning": "tuning/tracker.md",
             "peers_half": "bench/half/peers.md"}
 SUMMARIES = {"heads_summary": "tables/accuracy.csv",
              "tracking_summary": "tables/mot_comparison.csv"}
+#: figures the docs show, copied from results/ into docs/figures/ (results/ is never committed)
+FIGURES = {"transfer.png": "tuning/transfer.png", "realism.png": "bench/realism.png"}
 HEAD_ROWS = ("TR4", "TR5", "SS-DoAS")  # the README's heads: a row label starting so
 
 
@@ -248,9 +250,22 @@ def replace_blocks(text: str, contents: dict[str, str]) -> tuple[str, list[str]]
     return BLOCK.sub(swap, text), done
 
 
+def copy_figures(results: Path, into: Path) -> list[str]:
+    """Copy the docs' figures (``FIGURES``) that ``results`` has into ``into``."""
+    messages = []
+    for name, source in FIGURES.items():
+        path = results / source
+        if path.is_file():
+            into.mkdir(parents=True, exist_ok=True)
+            write_bytes_atomic(into / name, path.read_bytes())
+            messages.append(f"{into / name}: copied from {path}")
+    return messages
+
+
 def refresh(docs: list[Path], results: Path, wall: str | None = None,
-            note: str | None = None) -> list[str]:
-    """Refresh every generated block of ``docs`` from ``results``; the messages printed."""
+            note: str | None = None, figures: Path | None = None) -> list[str]:
+    """Refresh every generated block of ``docs`` from ``results`` (and the figures into
+    ``figures``); the messages printed."""
     sources, messages = plan(docs, results)
     contents = {name: render(name, path, results) for name, path in sources.items() if path}
     contents["run"] = run_block(results, [p for p in sources.values() if p], wall, note)
@@ -258,7 +273,7 @@ def refresh(docs: list[Path], results: Path, wall: str | None = None,
         text, done = replace_blocks(doc.read_text(encoding="utf-8"), contents)
         write_text_atomic(doc, text)
         messages.append(f"{doc}: refreshed {', '.join(done) or 'no block'}")
-    return messages
+    return messages + (copy_figures(results, figures) if figures else [])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -270,9 +285,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--docs", type=Path, nargs="+",
                         default=[PROJECT / doc for doc in DOCS],
                         help="the files to refresh (default: " + " ".join(DOCS) + ")")
+    parser.add_argument("--figures", type=Path, default=PROJECT / "docs" / "figures",
+                        help="where the docs' figures are copied (default: docs/figures)")
     args = parser.parse_args(argv)
     try:
-        for message in refresh(args.docs, args.results, args.wall, args.note):
+        for message in refresh(args.docs, args.results, args.wall, args.note, args.figures):
             print(message)
     except RefreshError as exc:
         print(f"refresh: {exc}; nothing written", file=sys.stderr)

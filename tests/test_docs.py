@@ -69,7 +69,8 @@ def test_refresh_replaces_only_the_blocks_and_keeps_the_prose(tmp_path):
     results = fake_results(tmp_path / "results")
     doc = tmp_path / "doc.md"
     doc.write_text(TINY)
-    done = run_refresh(results, doc, extra=("--wall", "24 min 10 s", "--note", "a test"))
+    done = run_refresh(results, doc, extra=("--wall", "24 min 10 s", "--note", "a test",
+                                            "--figures", str(tmp_path / "figures")))
     assert done.returncode == 0, done.stderr
     text = doc.read_text()
     for prose in ("# Results\n\nProse before the run.\n\n", "\nHeads, as measured:\n\n",
@@ -97,6 +98,19 @@ def test_a_missing_optional_file_leaves_its_block_and_says_so(tmp_path):
     assert done.returncode == 0, done.stderr
     assert block("peers", "OLD PEERS\n") in doc.read_text()
     assert re.search(r"peers: .*bench/peers\.md not found \(optional\)", done.stdout)
+
+
+def test_the_docs_figures_are_copied_from_the_run(tmp_path):
+    results = fake_results(tmp_path / "results")
+    (results / "tuning").mkdir()
+    (results / "tuning" / "transfer.png").write_bytes(b"\x89PNG transfer")
+    doc = tmp_path / "doc.md"
+    doc.write_text(TINY)
+    figures = tmp_path / "figures"
+    done = run_refresh(results, doc, extra=("--figures", str(figures)))
+    assert done.returncode == 0, done.stderr
+    assert (figures / "transfer.png").read_bytes() == b"\x89PNG transfer"
+    assert not (figures / "realism.png").exists()  # not in this run: nothing copied
 
 
 def test_a_missing_required_file_writes_nothing(tmp_path):
