@@ -556,9 +556,9 @@ def run_peers(args: argparse.Namespace) -> None:
     for name in args.peers:
         frames = seconds = 0.0
         started = time.perf_counter()
-        for folder, frames in zip(args.sequence_dirs, ranges_of(args)):
+        for folder, frame_range in zip(args.sequence_dirs, ranges_of(args)):
             n, s = track_sequence(name, Path(folder), Path(args.detections), Path(args.out),
-                                  frames)
+                                  frame_range)
             frames, seconds = frames + n, seconds + s
         wall = time.perf_counter() - started
         speed["peers"][name] = {"frames": int(frames), "update_s": seconds,
