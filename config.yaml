@@ -74,14 +74,15 @@ tracklets:               # feature-tracklet sets I-V (results/tracklets/{TR,VAL,
   x0_from_intruder: 0.5      # share of IV/V negatives whose x0 is one of their intruders
 
 head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1..5}.pt)
-  hidden: 128            # LSTM hidden size: the agent feature F(a)
-  contrast: coherence    # coherence: evidence + a set branch over the history's elements (each
-                         # x_i's distance to x0, its mean and least distance to the other x_j,
-                         # its recency) -> shared ReLU layer, mean and max, ReLU -> 2 logits;
+  hidden: 128            # LSTM hidden size: the agent feature F(a) (heads with an LSTM)
+  contrast: distance_sets  # distance_sets: the evidence and coherence branches, no LSTM;
+                         # coherence: distance_sets plus the LSTM and interaction branches;
                          # evidence: interaction + the T single-shot distances of x0 to x1..xT
                          # (sorted, and x1..x3 in order) -> hidden ReLU -> 2 logits, added;
-                         # interaction: [p, F(a), |p-F(a)|, p*F(a)] -> hidden ReLU -> 2 logits,
-                         # with p = W F(d); concat: the paper's literal (separable) layer
+                         # interaction: the paper's LSTM with [p, F(a), |p-F(a)|, p*F(a)] ->
+                         # hidden ReLU -> 2 logits, p = W F(d); concat: the paper's literal
+                         # (separable) layer; distances: the evidence branch alone
+                         # (docs/method.md: each branch; the accuracy table: the ablation)
   contrast_hidden: 64    # hidden units of the interaction contrast layer
   evidence_hidden: 32    # hidden units of the evidence layer
   coherence_hidden: 32   # hidden units of the coherence branch (per element and after pooling)
@@ -101,6 +102,9 @@ evaluation:
   ablation_epochs: 4        # ... for this many epochs (its separable layer stays at chance
                             # however long it trains: docs/experiments.md)
   baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
+  lstm_train_sets: [TR4, TR5]  # the default head plus the LSTM and interaction branches
+  paper_train_sets: [TR4]   # the paper's architecture (LSTM + interaction contrast), trained
+                            # as the paper trains it (Adagrad, lr 0.05, weight decay 5e-4)
   spread_seeds: [1, 2, 3]   # head.seed runs of `snakemake --cores 2 seed_spread` (not in all):
                             # TR4 and TR5 trained once per run, mean +- sd on TS4 and TS5
 

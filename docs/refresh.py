@@ -52,7 +52,8 @@ SUMMARIES = {"heads_summary": "tables/accuracy.csv",
              "tracking_summary": "tables/mot_comparison.csv"}
 #: figures the docs show, copied from results/ into docs/figures/ (results/ is never committed)
 FIGURES = {"transfer.png": "tuning/transfer.png", "realism.png": "bench/realism.png"}
-HEAD_ROWS = ("TR4", "TR5", "SS-DoAS")  # the README's heads: a row label starting so
+#: the heads the README shows: the rows whose label starts so
+HEAD_ROWS = ("TR4", "TR5", "SS-DoAS", "default + the LSTM", "paper architecture")
 
 
 class RefreshError(Exception):
@@ -101,12 +102,20 @@ def csv_table(path: Path, shown: str) -> str:
     return f"`{shown}`:\n\n" + table(header, rows)
 
 
+def _head_label(model: str) -> str:
+    """A README row label: the head's name, with its training set where it is a reference."""
+    if model.startswith("SS"):
+        return "SS-DoAS (single-shot)"
+    if model.startswith("TR"):
+        return model.split(" (")[0]
+    return model
+
+
 def heads_summary(path: Path) -> str:
     """Max accuracy [%] of TR4, TR5 and the single-shot baseline on every test set."""
     rows = [r for r in csv_rows(path) if r["model"].startswith(HEAD_ROWS)]
     tests = [c for c in (rows[0] if rows else {}) if re.fullmatch(r"TS\d+", c)]
-    body = [[r["model"].split(" (")[0] + (" (single-shot)" if r["model"].startswith("SS")
-                                          else "")]
+    body = [[_head_label(r["model"])]
             + [f"{float(r[t]):.2f}" if r[t] else "" for t in tests] for r in rows]
     return table(["head", *tests], body)
 

@@ -157,8 +157,9 @@ def cmd_track(args: argparse.Namespace) -> None:
     from msdoas.tracking.settings import TrackerSettings
     section = _settings(args, sequence=Path(args.sequence_dir).name, variant=args.variant)
     if args.tuned is not None:
-        from msdoas.tuning import chosen_settings
-        section = {**section, **chosen_settings(args.tuned, args.variant)}
+        from msdoas.tracking.settings import chosen_settings
+        from msdoas.tracking.variants import settings_variant_of
+        section = {**section, **chosen_settings(args.tuned, settings_variant_of(args.variant))}
     settings = TrackerSettings.from_config(section)
     embed_here = None
     if args.embedding is not None:
@@ -367,7 +368,7 @@ def _learning_commands() -> list[Command]:
 
 def _tracking_commands() -> list[Command]:
     """The tracking stages' commands (detection features, tracker, metrics, exports)."""
-    from msdoas.tracking.variants import VARIANTS
+    from msdoas.tracking.variants import VARIANTS, settings_swaps
     return [
         Command("embed-detections", "features of every detection of a sequence's detector "
                 "copies", cmd_embed_detections, (
@@ -376,7 +377,8 @@ def _tracking_commands() -> list[Command]:
                     THREADS)),
         Command("track", "run the online tracker on one sequence", cmd_track, (
             _path("--sequence-dir"), _path("--out"), FRAME_RANGE,
-            (("--variant",), {"choices": VARIANTS, "default": VARIANTS[0]}),
+            (("--variant",), {"choices": [*VARIANTS, *settings_swaps(VARIANTS)],
+                              "default": VARIANTS[0]}),
             _path("--detections", "its detection features (embed-detections)", False),
             _path("--embedding", "or a model file, to embed the detections here", False),
             _path("--head", "an MS-DoAS head, e.g. results/heads/TR5.pt", False),

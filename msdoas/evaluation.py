@@ -10,50 +10,67 @@ from pathlib import Path
 import numpy as np
 
 from msdoas.errors import MsdoasError
-from msdoas.roc import best_of, roc_table
+from msdoas.roc import best_of, roc_table, value_at
 
 log = logging.getLogger(__name__)
 
 SINGLE_SHOT = "ssdoas"  # the single-shot baseline's model name in ROC file names
 SINGLE_SHOT_LABEL = "SS-DoAS"  # and its label in figures and tables
-LITERAL_PREFIX = "concat-"  # the literal concat head's model names, e.g. concat-TR5
-BASELINE_PREFIX = "distances-"  # the distance-set baseline's, e.g. distances-TR4
+VALIDATION = "VAL"  # a trained head's own VALi in ROC file names, e.g. TR4_VAL.csv
+#: the row labels of the reference heads (msdoas.settings.REFERENCE_HEADS), by name prefix
+REFERENCE_LABELS = {
+    "concat": "literal concat head",
+    "distances": "distance-set MLP",
+    "lstm": "default + the LSTM and interaction branches",
+    "paper": "paper architecture (LSTM + interaction contrast, Adagrad)",
+}
 
 
 def display_name(model: str) -> str:
-    """Row labels of the tables: TRi heads, the single-shot and distance-set baselines, the
-    literal head."""
+    """Row labels of the tables: TRi heads, the single-shot baseline, the reference heads
+    (``<name>-TRi``)."""
     if model == SINGLE_SHOT:
         return f"{SINGLE_SHOT_LABEL} (single-shot, Euclidean)"
-    if model.startswith(BASELINE_PREFIX):
-        return f"distance-set MLP ({model[len(BASELINE_PREFIX):]})"
-    if model.startswith(LITERAL_PREFIX):
-        return f"literal concat head ({model[len(LITERAL_PREFIX):]})"
+    name, _, train_set = model.rpartition("-")
+    if name in REFERENCE_LABELS:
+        return f"{REFERENCE_LABELS[name]} ({train_set})"
     return model
+
+
+def _metric_cells(rocs, model: str, test: str, metric: str) -> dict[str, float]:
+    """The cells of one (model, test set): the maximum of ``metric`` and its threshold, the
+    maximum over the paper's grid, and (``_val``) the value at the threshold that maximises
+    it on the model's own VALi, where the model has one: the number a user deploys."""
+    roc = rocs[(model, test)]
+    value, threshold = best_of(roc, metric)
+    cells = {test: round(100 * value, 2), f"{test}_th": round(threshold, 3),
+             f"{test}_grid": round(100 * best_of(roc, metric, grid_only=True)[0], 2)}
+    if (model, VALIDATION) in rocs:
+        chosen = best_of(rocs[(model, VALIDATION)], metric)[1]
+        cells[f"{test}_val"] = round(100 * value_at(roc, metric, chosen), 2)
+    return cells
 
 
 def matrix_table(rocs: dict[tuple[str, str], "object"], metric: str):
     """Rows = models, columns = test sets: the maximum of ``metric`` over every ROC point
-    and its threshold (``TSj``, ``TSj_th``), and over the paper's threshold grid alone
-    (``TSj_grid``, multiples of 0.05, to compare with the paper); ``metric`` ``auc``: the
-    area under the ROC curve."""
+    and its threshold (``TSj``, ``TSj_th``), over the paper's threshold grid alone
+    (``TSj_grid``, multiples of 0.05, to compare with the paper) and at the threshold
+    chosen on the model's VALi (``TSj_val``, empty for the single-shot baseline); ``metric``
+    ``auc``: the area under the ROC curve."""
     import pandas as pd
 
     models = list(dict.fromkeys(m for m, _ in rocs))
-    tests = sorted(dict.fromkeys(t for _, t in rocs))
+    tests = sorted(dict.fromkeys(t for _, t in rocs if t != VALIDATION))
     rows = []
     for model in models:
         row: dict[str, object] = {"model": display_name(model)}
         for test in tests:
             if (model, test) not in rocs:
                 continue
-            roc = rocs[(model, test)]
             if metric == "auc":
-                row[test] = round(100 * float(roc["auc"].iloc[0]), 2)
-                continue
-            value, threshold = best_of(roc, metric)
-            row[test], row[f"{test}_th"] = round(100 * value, 2), round(threshold, 3)
-            row[f"{test}_grid"] = round(100 * best_of(roc, metric, grid_only=True)[0], 2)
+                row[test] = round(100 * float(rocs[(model, test)]["auc"].iloc[0]), 2)
+            else:
+                row.update(_metric_cells(rocs, model, test, metric))
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -63,11 +80,16 @@ def _cell(row, test: str) -> str:
         return ""
     if f"{test}_th" not in row:  # AUC
         return f"{row[test]:.2f}"
-    return f"{row[test]:.2f} (th={row[f'{test}_th']:.3g}; grid {row[f'{test}_grid']:.2f})"
+    text = f"{row[test]:.2f} (th={row[f'{test}_th']:.3g}; grid {row[f'{test}_grid']:.2f}"
+    deployed = row.get(f"{test}_val")
+    if deployed is not None and deployed == deployed:
+        text += f"; at VAL th {deployed:.2f}"
+    return text + ")"
 
 
 def matrix_markdown(table, title: str) -> str:
-    tests = [c for c in table.columns if c != "model" and not c.endswith(("_th", "_grid"))]
+    tests = [c for c in table.columns
+             if c != "model" and not c.endswith(("_th", "_grid", "_val"))]
     lines = [f"# {title}", "", "| model | " + " | ".join(tests) + " |",
              "|---|" + "---|" * len(tests)]
     for _, row in table.iterrows():
@@ -139,9 +161,11 @@ def evaluate_single_shot(tracklets: list[Path], feature_paths: list[Path], outs:
 
 
 TABLES = (("f1", "Maximum F1 score [%] and its threshold (grid: the maximum over the "
-                 "paper's thresholds, multiples of 0.05)"),
+                 "paper's thresholds, multiples of 0.05; at VAL th: at the threshold "
+                 "chosen on the head's own VALi)"),
           ("accuracy", "Maximum accuracy [%] and its threshold (grid: the maximum over the "
-                       "paper's thresholds, multiples of 0.05)"),
+                       "paper's thresholds, multiples of 0.05; at VAL th: at the threshold "
+                       "chosen on the head's own VALi)"),
           ("auc", "Area under the ROC curve [%]"))
 
 
@@ -161,7 +185,7 @@ def roc_figures(roc_paths: list[Path], out_dir: Path) -> None:
     from msdoas.plots import roc_figure
     rocs = read_rocs(roc_paths)
     models = list(dict.fromkeys(m for m, _ in rocs))
-    tests = sorted(dict.fromkeys(t for _, t in rocs))
+    tests = sorted(dict.fromkeys(t for _, t in rocs if t != VALIDATION))
     out = Path(out_dir)
     for model in models:
         if model.startswith("TR"):

@@ -112,3 +112,10 @@ def best_of(table, metric: str, grid_only: bool = False) -> tuple[float, float]:
         finite = finite[finite["grid"].astype(bool)]
     row = finite.loc[finite[metric].idxmax()]
     return float(row[metric]), float(row["threshold"])
+
+
+def value_at(table, metric: str, threshold: float) -> float:
+    """``metric`` when predicting positive at ``score >= threshold``: the table's row with
+    the least threshold at or above it (the same positives; the ``inf`` row if none)."""
+    above = table[table["threshold"] >= threshold]
+    return float(above.loc[above["threshold"].idxmin(), metric])

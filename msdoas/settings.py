@@ -38,7 +38,7 @@ from typing import Any, Callable
 
 from msdoas.config import TRACKER_WORKFLOW_KEYS
 from msdoas.mot.sequences import split_detector
-from msdoas.tracking.variants import reads_setting
+from msdoas.tracking.variants import reads_setting, settings_variant_of
 
 #: embedding keys used only to compute features (a change reruns features, not training)
 EMBEDDING_INFERENCE_KEYS = ("compile", "inference_batch")
@@ -79,18 +79,42 @@ def _head_section(config: dict[str, Any], train_set: str) -> dict[str, Any]:
     return section
 
 
-def _train_head(config: dict[str, Any], train_set: str, contrast: str | None = None
+#: the reference heads of the tables, each the head section with these keys replaced: the
+#: literal separable layer (the ablation), the distance-set baseline, the default with the
+#: LSTM and interaction branches (what decided the default) and the paper's architecture
+#: trained as the paper trains it (Adagrad, lr 0.05, weight decay 5e-4)
+REFERENCE_HEADS: dict[str, dict[str, Any]] = {
+    "concat": {"contrast": "concat"},
+    "distances": {"contrast": "distances"},
+    "lstm": {"contrast": "coherence"},
+    "paper": {"contrast": "interaction", "optimizer": "adagrad", "lr": 0.05,
+              "weight_decay": 0.0005},
+}
+
+
+def _train_head(config: dict[str, Any], train_set: str, reference: str | None = None
                 ) -> dict[str, Any]:
     """The head settings of ``train_set`` (TR1..TR5) with its ``per_set`` overrides, so
-    a change to one head's overrides reruns only that head; ``contrast``: the literal
-    ``concat`` head of the ablation (``evaluation.ablation_epochs``: it stays at chance
-    however long it trains, so it need not cost the heads' epochs). The seed is not a setting: it is the job's --seed."""
+    a change to one head's overrides reruns only that head; ``reference``: one of
+    :data:`REFERENCE_HEADS` (the literal ``concat`` head trains
+    ``evaluation.ablation_epochs``: it stays at chance however long it trains). The seed is
+    not a setting: it is the job's --seed."""
     section = {k: v for k, v in _head_section(config, train_set).items() if k != "seed"}
-    if contrast is not None:
-        section["contrast"] = contrast
-    if contrast == "concat":
+    if reference is not None:
+        section.update(REFERENCE_HEADS[reference])
+    if reference == "concat":
         section["epochs"] = config["evaluation"]["ablation_epochs"]
     return section
+
+
+def reference_heads(config: dict[str, Any]) -> list[str]:
+    """The reference heads ``all`` trains, as model names (``concat-TR5``, ...): each of
+    :data:`REFERENCE_HEADS` on its ``evaluation`` training sets."""
+    evaluation = config["evaluation"]
+    sets = {"concat": [evaluation["ablation_train_set"]],
+            "distances": [evaluation["baseline_train_set"]],
+            "lstm": evaluation["lstm_train_sets"], "paper": evaluation["paper_train_sets"]}
+    return [f"{name}-{train_set}" for name in REFERENCE_HEADS for train_set in sets[name]]
 
 
 def head_seed(config: dict[str, Any], train_set: str, run: int | None = None) -> int:
@@ -112,13 +136,15 @@ def score_thresholds(config: dict[str, Any], detector: str | None) -> dict[str, 
 def _track(config: dict[str, Any], sequence: str, variant: str | None = None
            ) -> dict[str, Any]:
     """One track job: the association settings with ``variant``'s own values
-    (``tracker.variant_settings``, the tune target's winners), the thresholds of
+    (``tracker.variant_settings``, the tune target's winners; ``ssdoas@msdoas``: msdoas's),
+    the thresholds of
     ``sequence``'s detector (its folder name's suffix) and T, the features a track keeps.
     A variant's job gets only the keys it reads (motion: no appearance key), so a key it
     ignores never reruns it; without a variant (``tune``), every key."""
     tracker = config["tracker"]
     section = {k: v for k, v in tracker.items() if k not in TRACKER_WORKFLOW_KEYS}
-    own = tracker.get("variant_settings", {}).get(variant, {})
+    own = tracker.get("variant_settings", {}).get(
+        None if variant is None else settings_variant_of(variant), {})
     settings = {**section, **own}
     if variant is not None:
         settings = {k: v for k, v in settings.items() if reads_setting(variant, k)}

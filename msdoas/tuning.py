@@ -157,16 +157,6 @@ def _descend(evaluate, start: dict[str, Any], grid: dict[str, list], rounds: int
     return rows, best_settings
 
 
-def chosen_settings(table_path: Path, variant: str) -> dict[str, Any]:
-    """The winner of a tune table (one variant's ``results/tuning/<variant>.csv``)."""
-    table = pd.read_csv(table_path, keep_default_na=False)
-    chosen = table[(table["chosen"].astype(str) == "True") & (table["variant"] == variant)]
-    if len(chosen) != 1:
-        raise MsdoasError(f"{table_path}: {len(chosen)} chosen rows for {variant}, not 1: "
-                          "rerun the tune target (snakemake --cores 2 tune)")
-    return json.loads(chosen["settings"].iloc[0])
-
-
 def _head_of(variant: str, head_file: Path | None):
     """The variant's MS-DoAS head, or None where it needs none."""
     from msdoas.tracking.variants import needs_of

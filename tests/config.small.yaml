@@ -51,7 +51,7 @@ tracklets:
   x0_from_intruder: 0.5
 head:
   hidden: 16
-  contrast: evidence
+  contrast: distance_sets
   contrast_hidden: 16
   evidence_hidden: 8
   epochs: 1
@@ -63,6 +63,8 @@ evaluation:
   ablation_train_set: TR5
   ablation_epochs: 1
   baseline_train_set: TR4
+  lstm_train_sets: [TR4]
+  paper_train_sets: [TR4]
   spread_seeds: [1, 2]
 tracker:
   head: TR5

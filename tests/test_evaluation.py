@@ -141,3 +141,29 @@ def test_seed_spread_gives_mean_and_sd_over_seeds(tmp_path):
         assert row.mean == pytest.approx(round(np.mean(accuracy[row.test]), 2))
         assert row.std == pytest.approx(round(np.std(accuracy[row.test], ddof=1), 2))
     assert "| TR4 | TS5 | " in (tmp_path / "s.md").read_text()
+
+
+def test_a_heads_deployable_accuracy_uses_the_threshold_chosen_on_its_own_val(tmp_path):
+    """``TSj_val``: the accuracy on TSj at the threshold that maximises it on the head's
+    VALi (``<head>_VAL.csv``), never above the maximum; a model without a VAL ROC (the
+    single-shot baseline) has none."""
+    from msdoas.roc import counts_at
+    rng = np.random.default_rng(5)
+    paths, test_sets = [], {}
+    for model, test in (("TR4", "TS1"), ("TR4", "VAL"), ("lstm-TR4", "TS1"),
+                        ("lstm-TR4", "VAL"), (SINGLE_SHOT, "TS1")):
+        paths.append(tmp_path / f"{model}_{test}.csv")
+        test_sets[(model, test)] = _write_random_roc(rng, paths[-1], 200, 0.3)
+    evaluation.write_tables(paths, tmp_path / "tables")
+    accuracy = pd.read_csv(tmp_path / "tables" / "accuracy.csv").set_index("model")
+    assert "VAL" not in accuracy.columns
+    for model, label in (("TR4", "TR4"),
+                         ("lstm-TR4", "default + the LSTM and interaction branches (TR4)")):
+        chosen = max_accuracy(*test_sets[(model, "VAL")])[1]
+        scores, labels = test_sets[(model, "TS1")]
+        tp, _, tn, _ = counts_at(scores, labels, np.array([chosen]))
+        want = round(100 * float(tp[0] + tn[0]) / len(scores), 2)
+        assert accuracy.loc[label, "TS1_val"] == pytest.approx(want)
+        assert accuracy.loc[label, "TS1_val"] <= accuracy.loc[label, "TS1"]
+    assert np.isnan(accuracy.loc[f"{SINGLE_SHOT_LABEL} (single-shot, Euclidean)", "TS1_val"])
+    assert "; at VAL th " in (tmp_path / "tables" / "accuracy.md").read_text()

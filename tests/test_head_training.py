@@ -3,6 +3,8 @@ literal head cannot, and batched scoring equals the forward."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -44,9 +46,10 @@ def test_a_small_training_beats_chance_and_the_literal_head_does_not():
     val = bank.resolve(_set(crops, identities, "val", 4, 600, 2))
     test = bank.resolve(_set(crops, identities, "test", 4, 1000, 3))
     settings = HeadSettings(hidden=16, contrast_hidden=16, epochs=5, batch_size=64, lr=0.005)
-    assert settings.contrast == "coherence" and settings.optimizer == "adam"  # the defaults
+    assert settings.contrast == "distance_sets" and settings.optimizer == "adam"  # defaults
     paper = {"optimizer": "adagrad", "lr": 0.05, "weight_decay": 0.0005}  # Algorithm 1's
-    for contrast, optimiser in (("coherence", {}), ("evidence", {}), ("coherence", paper),
+    for contrast, optimiser in (("distance_sets", {}), ("coherence", {}), ("evidence", {}),
+                                ("coherence", paper),
                                 ("interaction", paper)):
         trained = HeadSettings(**{**settings.__dict__, "contrast": contrast, **optimiser})
         head, history = train_head(bank, train, val, trained, seed=0, progress=False)
@@ -59,8 +62,34 @@ def test_a_small_training_beats_chance_and_the_literal_head_does_not():
     assert literal_accuracy < 0.6 < accuracy
 
 
+BRANCHES = {"evidence": "evidence_fc", "coherence": "coherence_fc"}  # the default's
+
+
+def test_every_branch_of_the_trained_default_head_moves_its_doas():
+    """No dead parameters: zeroing the last layer of any one branch of a briefly trained
+    default head moves the DoAS of intruder tracklets (formulation V), and the default has
+    no other branch (no LSTM, no interaction layer)."""
+    crops, identities, bank = _synthetic_bank(1)
+    train = bank.resolve(_set(crops, identities, "train", 5, 2000, 1))
+    val = bank.resolve(_set(crops, identities, "val", 5, 400, 2))
+    test = bank.resolve(_set(crops, identities, "test", 5, 600, 3))
+    head, _ = train_head(bank, train, val, HeadSettings(epochs=2, batch_size=64), seed=0,
+                         progress=False)
+    assert not hasattr(head, "lstm") and not hasattr(head, "fc")
+    full = score(head, bank, test)
+    for branch, layer in BRANCHES.items():
+        silenced = copy.deepcopy(head)
+        with torch.no_grad():
+            last = getattr(silenced, layer)[-1]
+            last.weight.zero_()
+            last.bias.zero_()
+        moved = np.abs(score(silenced, bank, test) - full).mean()
+        assert moved > 0.02, f"the {branch} branch moves the DoAS by only {moved:.4f}"
+
+
 @pytest.mark.parametrize("contrast",
-                         ["coherence", "evidence", "interaction", "concat", "distances"])
+                         ["distance_sets", "coherence", "evidence", "interaction", "concat",
+                          "distances"])
 def test_score_projects_each_feature_once_and_matches_the_forward(contrast):
     torch.manual_seed(4)
     head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast=contrast, memory=T)).eval()

@@ -16,7 +16,7 @@ from msdoas.embedding.inference import InferenceSettings
 from msdoas.embedding.training import TrainSettings
 from msdoas.errors import ConfigError
 from msdoas.head.training import HeadSettings
-from msdoas.settings import HEAD_SEED_STRIDE, STAGES, head_seed, settings_json, stage_settings
+from msdoas.settings import reference_heads, HEAD_SEED_STRIDE, STAGES, head_seed, settings_json, stage_settings
 from msdoas.splits import SplitSettings
 from msdoas.tracking.interpolation import InterpolationSettings
 from msdoas.tracking.settings import TrackerSettings
@@ -187,19 +187,32 @@ def test_head_seeds_are_runs_of_the_one_seed(config):
 
 
 def test_the_literal_head_gets_the_concat_contrast_and_the_ablation_epochs(config):
-    literal = stage_settings(config, "train-head", train_set="TR5", contrast="concat")
+    literal = stage_settings(config, "train-head", train_set="TR5", reference="concat")
     assert literal == {**stage_settings(config, "train-head", train_set="TR5"),
                        "contrast": "concat",
                        "epochs": config["evaluation"]["ablation_epochs"]}
     assert HeadSettings.from_config(literal).arch().contrast == "concat"
     # The distance-set baseline trains exactly as the heads (head.epochs).
-    baseline = stage_settings(config, "train-head", train_set="TR4", contrast="distances")
+    baseline = stage_settings(config, "train-head", train_set="TR4", reference="distances")
     assert baseline["epochs"] == config["head"]["epochs"]
     edited = copy.deepcopy(config)
     edited["evaluation"]["ablation_epochs"] = 7
-    assert stage_settings(edited, "train-head", train_set="TR5", contrast="concat")["epochs"] == 7
+    assert stage_settings(edited, "train-head", train_set="TR5", reference="concat")["epochs"] == 7
     assert (stage_settings(edited, "train-head", train_set="TR5")
             == stage_settings(config, "train-head", train_set="TR5"))
+
+
+def test_the_paper_and_lstm_reference_heads_change_only_their_own_keys(config):
+    default = stage_settings(config, "train-head", train_set="TR4")
+    paper = stage_settings(config, "train-head", train_set="TR4", reference="paper")
+    assert {k for k in default if paper[k] != default[k]} <= {"contrast", "optimizer", "lr",
+                                                               "weight_decay"}
+    assert (paper["contrast"], paper["optimizer"], paper["lr"]) == ("interaction", "adagrad",
+                                                                    0.05)
+    lstm = stage_settings(config, "train-head", train_set="TR4", reference="lstm")
+    assert lstm == {**default, "contrast": "coherence"}
+    names = reference_heads(config)
+    assert "paper-TR4" in names and len(names) == len(set(names))
 
 
 def test_unknown_stage_and_strict_settings(config):

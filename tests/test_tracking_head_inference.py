@@ -121,7 +121,29 @@ def test_the_coherence_contrast_equals_the_heads_forward_on_each_pair():
         fast.pair_doas(p[:1], agents[:1], found[0, :1])
 
 
-def test_a_head_without_lstm_cannot_track():
-    head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast="distances", memory=T))
-    with pytest.raises(ValueError, match="multi-shot head"):
-        HeadInference(head)
+def test_a_head_without_lstm_scores_its_distance_branches_alone():
+    """The default ``distance_sets`` head keeps no projections and no F(a): its tracking
+    DoAS is the module's own from the evidence and coherence elements alone."""
+    from msdoas.doas import (coherence_from_squared, evidence_from_squared,
+                             history_coherence_from_squared)
+    torch.manual_seed(9)
+    head = MSDoASHead(HeadArch(feature_dim=D, contrast="distance_sets", memory=T,
+                               evidence_hidden=8, coherence_hidden=6)).eval()
+    dets = torch.nn.functional.normalize(torch.randn(4, D), dim=1)
+    histories = torch.nn.functional.normalize(torch.randn(3, T, D), dim=2)
+    histories[1] = dets[2] + 0.05 * histories[1]
+    fast = HeadInference(head, bf16=True)
+    assert fast.project(dets.numpy()).shape == (4, 0)
+    agents = fast.encode(np.zeros((3, T, 0), np.float32))
+    assert agents.shape == (3, 0)
+    h = histories.numpy()
+    squared = np.square(h[:, None] - dets.numpy()[None, :, None]).sum(-1)
+    coherence = history_coherence_from_squared(np.square(h[:, :, None] - h[:, None]).sum(-1))
+    found = evidence_from_squared(squared.reshape(12, T)).reshape(3, 4, -1)
+    elements = coherence_from_squared(squared.reshape(12, T),
+                                      np.repeat(coherence, 4, axis=0)).reshape(3, 4, T, 4)
+    got = fast.doas_matrix(fast.project(dets.numpy()), agents, found, elements)
+    with torch.no_grad():
+        want = np.array([[float(head.doas(dets[n:n + 1], histories[a:a + 1])[0])
+                          for n in range(4)] for a in range(3)])
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)

@@ -65,3 +65,26 @@ def test_an_unknown_variant_in_the_config_is_refused_naming_the_key(section, edi
     with pytest.raises(ConfigError) as refused:
         validate_config(config)
     assert message in str(refused.value)
+
+
+def test_a_settings_swap_runs_one_strategy_with_another_variants_settings():
+    """``ssdoas@msdoas``: ssdoas's strategy and needs, msdoas's tracker.variant_settings,
+    and only the keys ssdoas reads; ``all`` tracks it where both variants run."""
+    from msdoas.settings import stage_settings
+    from msdoas.tracking.variants import (settings_swaps, settings_variant_of, strategy_of)
+    assert settings_swaps(["msdoas", "ssdoas", "motion"]) == ["ssdoas@msdoas"]
+    assert settings_swaps(["msdoas", "motion"]) == []
+    assert (strategy_of("ssdoas@msdoas"), settings_variant_of("ssdoas@msdoas")) == (
+        "ssdoas", "msdoas")
+    assert needs_of("ssdoas@msdoas") == needs_of("ssdoas")
+    with pytest.raises(ValueError, match="must be one of"):
+        needs_of("ssdoas@nothing")
+    edited = load_config()
+    edited["tracker"]["variant_settings"] = {"msdoas": {"max_cost": 0.55, "reid": False},
+                                             "ssdoas": {"max_cost": 0.95}}
+    sequence = "SYN-01-FRCNN"
+    swapped = stage_settings(edited, "track", sequence=sequence, variant="ssdoas@msdoas")
+    assert swapped["max_cost"] == 0.55 and swapped["reid"] is False
+    assert stage_settings(edited, "track", sequence=sequence, variant="ssdoas")["max_cost"] == 0.95
+    assert set(swapped) == set(stage_settings(edited, "track", sequence=sequence,
+                                              variant="ssdoas"))

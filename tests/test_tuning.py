@@ -14,7 +14,8 @@ from msdoas.config import load_config, validate_config
 from msdoas.errors import MsdoasError
 from msdoas.mot.formats import SeqInfo, write_seqinfo
 from msdoas.mot.sequences import Sequence
-from msdoas.tuning import (Domain, TuneSettings, _descend, chosen_settings, single_key_changes,
+from msdoas.tracking.settings import chosen_settings
+from msdoas.tuning import (Domain, TuneSettings, _descend, single_key_changes,
                            spearman, transfer_check, transfer_table, tune_tracker, tuning_table)
 
 

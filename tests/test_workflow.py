@@ -13,6 +13,9 @@ import yaml
 
 from conftest import PROJECT, REAL_DATA, SMALL_CONFIG, run_snakemake
 
+from msdoas.settings import reference_heads
+from msdoas.tracking.variants import settings_swaps
+
 
 snakemake = run_snakemake
 
@@ -46,11 +49,12 @@ def test_the_data_stages_plan_one_job_per_sequence(default_plan):
 
 
 def test_the_tracklet_and_head_stages_plan_one_job_per_set_and_model(default_plan):
-    counts, _ = default_plan
+    counts, config = default_plan
     assert counts["tracklets"] == 15 and counts["tracklet_summary"] == 1  # TR, VAL, TS x 5
-    assert counts["train_head"] == 5 and counts["train_reference_head"] == 2
-    # one evaluation job per model (5 heads, 2 reference heads) on all five test sets
-    assert counts["evaluate_head"] == 7 and counts["evaluate_single_shot"] == 1
+    references = reference_heads(config)
+    assert counts["train_head"] == 5 and counts["train_reference_head"] == len(references) == 5
+    # one evaluation job per model (5 heads, 5 reference heads) on all five test sets
+    assert counts["evaluate_head"] == 10 and counts["evaluate_single_shot"] == 1
     assert counts["tables"] == counts["roc_figures"] == 1
 
 
@@ -60,14 +64,17 @@ def test_the_tracking_stages_plan_one_job_per_tracked_copy_and_variant(default_p
     variants = config["tracker"]["variants"]
     offline = [v for v in config["interpolation"]["variants"] if v in variants]
     assert counts["embed_detections"] == config["synth"]["test_sequences"]  # copies at once
-    assert counts["track"] == copies * len(variants)
+    # and ssdoas@msdoas: ssdoas with msdoas's settings
+    assert counts["track"] == copies * (len(variants) + len(settings_swaps(variants)))
     assert counts["interpolate"] == copies * len(offline)
     assert counts["tracking_overlay"] == 1
 
 
 def test_the_scoring_stages_plan_one_job_per_reported_variant(default_plan):
     counts, config = default_plan
-    reported = len(config["tracker"]["variants"]) + len(config["interpolation"]["variants"])
+    variants = config["tracker"]["variants"]
+    reported = len(variants) + len(settings_swaps(variants)) + len(
+        config["interpolation"]["variants"])
     assert counts["mot_metrics"] == reported
     assert counts["mot_comparison"] == counts["trackeval_export"] == 1
     assert "submission" not in counts  # every synthetic test sequence has gt
@@ -119,7 +126,7 @@ def test_a_real_root_runs_with_no_generation(tmp_path, real_root):
     assert "synth_sequence" not in out.stdout
     counts = job_counts(out.stdout)
     assert counts["crops"] == 3 and counts["embed_features"] == 3 and counts["preview"] == 3
-    assert counts["track"] == 9  # the three real sequences, three variants
+    assert counts["track"] == 12  # the three real sequences, four variants
     previews = [f"results/preview/{n}.jpg" for n in ("MOT17-02-FRCNN-mini", "TUD-Campus")]
     snakemake(tmp_path, *previews, "--configfile", str(config))
     for preview in previews:
@@ -137,7 +144,7 @@ def test_invalid_config_fails_before_any_job(tmp_path):
 #: the jobs the small config reruns after tracking, after the heads, and of the tracklet sets
 TRACKING_JOBS = {"mot_comparison": 1, "trackeval_export": 1, "tracking_overlay": 1,
                  "benchmark_table": 1, "all": 1}
-HEAD_JOBS = {"train_head": 5, "train_reference_head": 2, "evaluate_head": 7, "tables": 1,
+HEAD_JOBS = {"train_head": 5, "train_reference_head": 4, "evaluate_head": 9, "tables": 1,
              "roc_figures": 1}
 TRACKLET_JOBS = {"tracklets": 15, "tracklet_summary": 1}
 #: the msdoas variant's track jobs and what reads them: its offline variant (config.yaml's
@@ -160,14 +167,15 @@ def test_the_small_run_writes_every_artifact_and_then_has_nothing_to_do(small_ru
     assert (tmp_path / "results" / "embedding" / "model.pt").stat().st_size > 0
     accuracy = pd.read_csv(tmp_path / "results" / "tables" / "accuracy.csv")
     assert accuracy["model"].tolist()[:5] == [f"TR{i}" for i in range(1, 6)]
-    assert len(accuracy) == 8 and accuracy[[f"TS{j}" for j in range(1, 6)]].notna().all().all()
-    assert accuracy["model"].tolist()[6] == "distance-set MLP (TR4)"
+    assert len(accuracy) == 10 and accuracy[[f"TS{j}" for j in range(1, 6)]].notna().all().all()
+    assert accuracy["model"].tolist()[7] == "distance-set MLP (TR4)"
+    assert accuracy["TS5_val"].notna().sum() == 9  # every trained head; not the single-shot
     roc = pd.read_csv(tmp_path / "results" / "roc" / "TR4_TS5.csv")
     assert list(roc.columns) == ["threshold", "tp", "fp", "tn", "fn", "tpr", "fpr", "ppv",
                                  "f1", "accuracy", "grid", "auc"]
     comparison = pd.read_csv(tmp_path / "results" / "tables" / "mot_comparison.csv")
     # config.yaml's offline variant (the small config adds to it: Snakemake merges them)
-    assert comparison["tracker"].tolist() == ["msdoas", "ssdoas", "motion",
+    assert comparison["tracker"].tolist() == ["msdoas", "ssdoas", "motion", "ssdoas@msdoas",
                                               "msdoas-interpolated"]
     for name in ("roc_TR1.png", "roc_TS5.png", "tracking_SYN-03-FRCNN.mp4"):
         assert (tmp_path / "results" / "figures" / name).stat().st_size > 1000
@@ -191,16 +199,16 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     # Crops feed everything learnt, and the appearance trackers, not the motion tracker.
     from_crops = {"crops": 3, "identity_split": 1, "train_embedding": 1, "embed_features": 3,
                   **tracklets, **heads, "evaluate_single_shot": 1, "embed_detections": 1,
-                  "track": 6, "interpolate": 3, "mot_metrics": 3, **tracking}
+                  "track": 9, "interpolate": 3, "mot_metrics": 4, **tracking}
     assert dry_run_with("preview", "frames", 3) == {"preview": 1, "benchmark_table": 1,
                                                     "all": 1}
     assert dry_run_with("synth", "noise_sigma", 2.0) == {
-        **from_crops, "synth_sequence": 3, "preview": 1, "track": 9, "mot_metrics": 4}
+        **from_crops, "synth_sequence": 3, "preview": 1, "track": 12, "mot_metrics": 5}
     assert dry_run_with("crops", "min_visibility", 0.5) == from_crops
     # A new embedding reruns features, heads, evaluations and the appearance trackers, but
     # not the tracklet sets (they index crops) nor the motion-only tracker.
     from_embedding = {"embed_features": 3, **heads, "evaluate_single_shot": 1,
-                      "embed_detections": 1, "track": 6, "interpolate": 3, "mot_metrics": 3,
+                      "embed_detections": 1, "track": 9, "interpolate": 3, "mot_metrics": 4,
                       **tracking}
     assert dry_run_with("embedding", "epochs", 2) == {"train_embedding": 1, **from_embedding}
     # An inference-only setting rebuilds the crop and detection features (and what learns
@@ -212,7 +220,8 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
                                                  "evaluate_single_shot": 1}
     # The literal head trains evaluation.ablation_epochs, not head.epochs.
     assert dry_run_with("head", "epochs", 2) == {
-        **from_heads, "train_reference_head": 1, "evaluate_head": HEAD_JOBS["evaluate_head"] - 1}
+        **from_heads, "train_reference_head": HEAD_JOBS["train_reference_head"] - 1,
+        "evaluate_head": HEAD_JOBS["evaluate_head"] - 1}
     # Another run of the heads (head.seed) retrains every head, the reference ones too.
     assert dry_run_with("head", "seed", 1) == from_heads
     # One head's own setting reruns that head, its evaluation job and the tables; the
@@ -220,9 +229,10 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     after_tables = {"tables": 1, "roc_figures": 1, "benchmark_table": 1, "all": 1}
     one_head = {"train_head": 1, "evaluate_head": 1, **after_tables}
     assert dry_run_with("head", "per_set", {"TR3": {"lr": 0.1}}) == one_head
-    # TR4's own settings also rerun the distance-set baseline, which trains on TR4.
+    # TR4's own settings also rerun the distance-set baseline and the LSTM head, which
+    # train on TR4, not the paper's head (its lr is the paper's).
     assert dry_run_with("head", "per_set", {"TR4": {"lr": 0.1}}) == {
-        **one_head, "train_reference_head": 1, "evaluate_head": 2}
+        **one_head, "train_reference_head": 2, "evaluate_head": 3}
     # TR5's epochs are not the literal head's (it trains on TR5 for ablation_epochs).
     assert dry_run_with("head", "per_set", {"TR5": {"epochs": 2}}) == {
         **one_head, **MSDOAS_JOBS, **tracking}
@@ -233,11 +243,11 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
         "train_reference_head": 1, "evaluate_head": 1, **after_tables}
     # A tracker setting reruns only tracking and its metrics; a variant's own setting
     # only that variant's track jobs.
-    assert dry_run_with("tracker", "min_iou", 0.2) == {"track": 9, "interpolate": 3,
-                                                       "mot_metrics": 4, **tracking}
+    assert dry_run_with("tracker", "min_iou", 0.2) == {"track": 12, "interpolate": 3,
+                                                       "mot_metrics": 5, **tracking}
     # An appearance key reruns only the variants that read it (not motion).
-    assert dry_run_with("tracker", "reid_radius", 3.0) == {"track": 6, "interpolate": 3,
-                                                           "mot_metrics": 3, **tracking}
+    assert dry_run_with("tracker", "reid_radius", 3.0) == {"track": 9, "interpolate": 3,
+                                                           "mot_metrics": 4, **tracking}
     assert dry_run_with("tracker", "variant_settings", {"motion": {"max_cost": 0.8}}) == {
         "track": 3, "mot_metrics": 1, "mot_comparison": 1, "trackeval_export": 1,
         "benchmark_table": 1, "all": 1}  # the overlay shows msdoas: not rerun
@@ -249,7 +259,7 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     # features, three variants) and reruns the metric tables, nothing else.
     if (REAL_DATA / "TUD-Campus" / "seqinfo.ini").is_file():
         assert dry_run_with("tracker", "real_sequences", [str(REAL_DATA / "TUD-Campus")]) == {
-            "embed_detections": 1, "track": 3, "interpolate": 1, "mot_metrics": 4,
+            "embed_detections": 1, "track": 4, "interpolate": 1, "mot_metrics": 5,
             "mot_comparison": 1, "trackeval_export": 1, "benchmark_table": 1, "all": 1}
     # The offline variant's gap reruns its interpolate jobs (from the online track files as
     # they are) and its metrics, no track job; a variant added to it adds its own.
@@ -262,7 +272,7 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
     # A detector's score thresholds rerun only that detector's copies (three variants).
     scores = yaml.safe_load(SMALL_CONFIG.read_text())["tracker"]["detector_scores"]
     assert dry_run_with("tracker", "detector_scores", {**scores, "DPM": [-0.5, 0.3]}) == {
-        "track": 3, "interpolate": 1, "mot_metrics": 4, "mot_comparison": 1, "trackeval_export": 1,
+        "track": 4, "interpolate": 1, "mot_metrics": 5, "mot_comparison": 1, "trackeval_export": 1,
         "benchmark_table": 1, "all": 1}
 
 
@@ -287,13 +297,15 @@ def test_code_edits_rerun_what_runs_the_edited_module(small_run):
 
     assert dry_run_with_edited("tracking/tracker", "\n# a comment\n") == {}
     assert dry_run_with_edited("tracking/tracker", "\nEDITED = True\n") == {
-        "track": 9, "interpolate": 3, "mot_metrics": 4, **tracking}
-    # boxes.py (IoU) is read by the tracker and the metrics; metrics/scoring.py by the
-    # metrics only (the TrackEval export does not score).
-    assert dry_run_with_edited("boxes", "\nEDITED = True\n") == {
-        "track": 9, "interpolate": 3, "mot_metrics": 4, **tracking}
+        "track": 12, "interpolate": 3, "mot_metrics": 5, **tracking}
+    # boxes.py (IoU) is read by the synthetic detectors (merges, NMS), the tracker and the
+    # metrics: everything from generation on; metrics/scoring.py by the metrics only (the
+    # TrackEval export does not score).
+    from_generation = dry_run_with_edited("boxes", "\nEDITED = True\n")
+    assert from_generation["synth_sequence"] == 3 and from_generation["track"] == 12
+    assert from_generation["mot_metrics"] == 5 and from_generation["train_head"] == 5
     assert dry_run_with_edited("metrics/scoring", "\nEDITED = True\n") == {
-        "mot_metrics": 4, "mot_comparison": 1, "benchmark_table": 1, "all": 1}
+        "mot_metrics": 5, "mot_comparison": 1, "benchmark_table": 1, "all": 1}
     # tracklets.py: the sets, the heads that learn from them and their evaluations; the
     # trackers only through the retrained head.
     assert dry_run_with_edited("tracklets", "\nEDITED = True\n") == {
@@ -454,11 +466,7 @@ def test_a_downloaded_layout_with_test_sequences_without_gt_runs(tmp_path, real_
     """MOT17 as downloaded: test/ sequences have no gt. Nothing requires a gt file a
     sequence does not have: such a sequence is previewed (its detections) and tracked,
     while crops, the split and everything learnt come from the sequences with gt."""
-    root = tmp_path / "MOT17"
-    for name in ("TUD-Campus", "TUD-Stadtmitte"):
-        shutil.copytree(real_root / name, root / "train" / name)
-    shutil.copytree(real_root / "MOT17-02-FRCNN-mini", root / "test" / "MOT17-02-FRCNN")
-    shutil.rmtree(root / "test" / "MOT17-02-FRCNN" / "gt")
+    root = _downloaded_layout(tmp_path, real_root)
     config = tmp_path / "downloaded.yaml"
     config.write_text(yaml.safe_dump({"dataset": {"root": str(root)},
                                       "preview": {"sequences": 3, "frames": 2}}))
@@ -466,10 +474,11 @@ def test_a_downloaded_layout_with_test_sequences_without_gt_runs(tmp_path, real_
     counts = job_counts(out.stdout)
     assert counts["crops"] == 2 and counts["embed_features"] == 2  # the sequences with gt
     # The half protocol (auto: no test sequence has gt): the two train sequences' second
-    # halves and MOT17-02 are tracked, three variants each.
-    assert counts["preview"] == 3 and counts["track"] == 9
+    # halves and MOT17-02 are tracked, four variants each (ssdoas@msdoas too).
+    assert counts["preview"] == 3 and counts["track"] == 12
     assert "results/crops/MOT17-02.parquet" not in out.stdout
-    # one zip per variant (the offline one too), of the sequences without gt
+    # one zip per variant (the offline one too, not ssdoas@msdoas), of the sequences
+    # without gt
     assert counts["submission"] == 4
     preview = "results/preview/MOT17-02-FRCNN.jpg"
     snakemake(tmp_path, preview, "--configfile", str(config))
@@ -496,7 +505,8 @@ def test_a_real_root_tracks_with_the_settings_tuned_on_its_learning_halves(tmp_p
                                                                                   real_root))}}))
     out = snakemake(tmp_path, "-n", "-p", "all", "--configfile", str(config))
     assert job_counts(out.stdout)["tune_tracker"] == 3
-    assert out.stdout.count("--tuned results/tuning/msdoas.csv") == 3  # 3 tracked copies
+    # 3 tracked copies, msdoas and ssdoas@msdoas
+    assert out.stdout.count("--tuned results/tuning/msdoas.csv") == 6
     off = snakemake(tmp_path, "-n", "-p", "all", "--configfile", str(config),
                     "--config", "tracker={use_tuned: false}")
     assert "tune_tracker" not in job_counts(off.stdout) and "--tuned" not in off.stdout

@@ -27,6 +27,10 @@ hidden state is F(a). The contrast layers:
   as an ablation.
 * ``distances``: the evidence layer alone, no LSTM: the distance-set baseline of the
   tables, which a multi-shot head has to beat.
+* ``distance_sets`` (the default): the evidence and coherence branches without the LSTM
+  and the interaction layer. On these features the LSTM branch of ``coherence`` learnt
+  nothing the distances did not give (its logits stayed constant; the ablation rows of the
+  accuracy table), so the default leaves it out; ``coherence`` and ``interaction`` keep it.
 """
 
 from __future__ import annotations
@@ -42,7 +46,9 @@ from msdoas.head.inputs import COHERENCE_FEATURES, head_inputs
 from msdoas.modelio import load_module, save_checkpoint
 
 HEAD_FORMAT = "msdoas-head/1"
-CONTRASTS = ("coherence", "evidence", "interaction", "concat", "distances")
+CONTRASTS = ("distance_sets", "coherence", "evidence", "interaction", "concat", "distances")
+#: the contrasts without an LSTM: their DoAS reads only distances of the history
+LSTM_FREE = ("distances", "distance_sets")
 
 
 @dataclass(frozen=True)
@@ -57,11 +63,11 @@ class HeadArch:
 
     @property
     def uses_lstm(self) -> bool:
-        return self.contrast != "distances"
+        return self.contrast not in LSTM_FREE
 
     @property
     def uses_evidence(self) -> bool:
-        return self.contrast in ("coherence", "evidence", "distances")
+        return self.contrast in ("coherence", "evidence", "distances", "distance_sets")
 
     @property
     def uses_interaction(self) -> bool:
@@ -70,7 +76,7 @@ class HeadArch:
 
     @property
     def uses_coherence(self) -> bool:
-        return self.contrast == "coherence"
+        return self.contrast in ("coherence", "distance_sets")
 
     @property
     def evidence_width(self) -> int:
@@ -140,11 +146,11 @@ class MSDoASHead(nn.Module):
             raise ValueError(f"the {self.arch.contrast} contrast needs the evidence")
         if self.arch.uses_coherence and elements is None:
             raise ValueError("the coherence contrast needs the coherence elements")
-        if self.arch.contrast == "distances":
-            return self.evidence_fc(evidence)
         if self.arch.contrast == "concat":
             return self.fc(torch.cat([p, agents], dim=-1))
-        logits = self.fc(torch.cat([p, agents, (p - agents).abs(), p * agents], dim=-1))
+        logits = 0
+        if self.arch.uses_interaction:
+            logits = self.fc(torch.cat([p, agents, (p - agents).abs(), p * agents], dim=-1))
         if self.arch.uses_evidence:
             logits = logits + self.evidence_fc(evidence)
         if self.arch.uses_coherence:
@@ -165,7 +171,7 @@ class MSDoASHead(nn.Module):
         found, elements = inputs if inputs is not None else head_inputs(self.arch, detection,
                                                                         history)
         if not self.arch.uses_lstm:
-            return self.contrast_projected(None, None, found)
+            return self.contrast_projected(None, None, found, elements)
         return self.contrast(detection, self.encode_agents(history), found, elements)
 
     def doas(self, detection: torch.Tensor, history: torch.Tensor) -> torch.Tensor:

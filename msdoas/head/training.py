@@ -37,7 +37,7 @@ class HeadSettings(StageSettings):
     """The ``head`` section of config.yaml."""
 
     hidden: int = 128
-    contrast: str = "coherence"
+    contrast: str = "distance_sets"
     contrast_hidden: int = 64
     evidence_hidden: int = 32
     coherence_hidden: int = 32

@@ -26,7 +26,7 @@ import numpy as np
 from msdoas.doas import (coherence_from_squared, evidence_from_squared,
                          history_coherence_from_squared, single_shot_doas_matrix)
 from msdoas.tracking.state import RowArrays
-from msdoas.tracking.variants import MOTION, MULTI_SHOT, NEEDS, SINGLE_SHOT, needs_of
+from msdoas.tracking.variants import MOTION, MULTI_SHOT, NEEDS, SINGLE_SHOT, needs_of, strategy_of
 
 
 
@@ -114,7 +114,8 @@ class AgentMemory(RowArrays):
 
 
 class MultiShot(MotionOnly):
-    """MS-DoAS of each mature track's last T features (the head's LSTM and contrast layer)
+    """MS-DoAS of each mature track's last T features (the head: its distance branches, and its
+    LSTM and contrast layer where it has them)
     against each detection; the single-shot DoAS for young tracks."""
 
     uses_features = NEEDS[MULTI_SHOT].features
@@ -243,7 +244,7 @@ def make_appearance(variant: str, head=None, memory: int = 15, bf16: str | bool 
     work; in bf16 it runs 2.5x faster (AMX). The projection and the contrast stay fp32.
     """
     needs = needs_of(variant)  # an unknown variant: an error naming them
-    strategy = STRATEGIES[variant]
+    strategy = STRATEGIES[strategy_of(variant)]
     if not needs.head:
         return strategy()
     if head is None:

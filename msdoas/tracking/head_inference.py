@@ -22,45 +22,52 @@ class HeadInference:
     8 (oneDNN builds a kernel per shape) and the two-way softmax is the logistic of the
     logit difference. With ``bf16`` the LSTM runs in bfloat16 (AMX; 2.5x faster) and
     :meth:`history_entries` rounds its inputs once, to bf16 bit patterns kept as int16
-    (NumPy has no bfloat16); everything else stays fp32.
+    (NumPy has no bfloat16); everything else stays fp32. A head without an LSTM
+    (``distance_sets``, ``distances``) keeps no projections: its DoAS is the distance
+    branches' alone.
     """
 
     def __init__(self, head: MSDoASHead, bf16: bool = False) -> None:
-        if not head.arch.uses_lstm:
-            raise ValueError(f"a {head.arch.contrast!r} head has no LSTM: the tracker needs a "
-                             "multi-shot head (contrast coherence, evidence, interaction or "
-                             "concat)")
         self.arch, self.bf16 = head.arch, bf16
         self.interaction = head.arch.uses_interaction
-        lstm_dtype = torch.bfloat16 if bf16 else torch.float32
+        self.lstm_weights, self.hidden_size = None, 0
         with torch.no_grad():
-            self.lstm_weights = [w.detach().to(lstm_dtype).contiguous()
-                                 for w in head.lstm._flat_weights]
-            self.hidden_size = head.lstm.hidden_size
-            if self.interaction:
-                self.project_weight = head.project.weight.detach().T.contiguous()
-                self.project_bias = head.project.bias.detach().clone()
-                first, last = head.fc[0], head.fc[2]
-                h = self.arch.hidden
-                wp, wa, wd, wm = (w.T.contiguous().numpy()
-                                  for w in first.weight.detach().split(h, dim=1))
-                self.wp, self.wa, self.first_bias = wp, wa, first.bias.detach().numpy().copy()
-                self.w_pair = np.concatenate([wd, wm])  # (2H, C): [|p - a|, p * a] -> hidden
-                self.w_out = (last.weight[1] - last.weight[0]).detach().numpy().copy()
-                self.b_out = float(last.bias[1] - last.bias[0])
-            else:  # concat: Z1 - Z0 = w_p . F(d) + w_a . F(a) + b, additively separable
-                w = (head.fc.weight[1] - head.fc.weight[0]).detach().numpy()
-                d = self.arch.feature_dim
-                self.wp, self.wa = w[:d].copy(), w[d:].copy()
-                self.b_out = float(head.fc.bias[1] - head.fc.bias[0])
+            if self.arch.uses_lstm:
+                self._split_lstm_and_contrast(head)
             if self.arch.uses_evidence:  # the evidence branch's layers, its logits added
                 self.evidence_layers = _relu_layers(head.evidence_fc)
             if self.arch.uses_coherence:
                 self.coherence_layers = _relu_layers(head.coherence_element, head.coherence_fc)
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
+    def _split_lstm_and_contrast(self, head: MSDoASHead) -> None:
+        """The LSTM's weights and the contrast layer split by its input blocks."""
+        lstm_dtype = torch.bfloat16 if self.bf16 else torch.float32
+        self.lstm_weights = [w.detach().to(lstm_dtype).contiguous()
+                             for w in head.lstm._flat_weights]
+        self.hidden_size = head.lstm.hidden_size
+        if self.interaction:
+            self.project_weight = head.project.weight.detach().T.contiguous()
+            self.project_bias = head.project.bias.detach().clone()
+            first, last = head.fc[0], head.fc[2]
+            h = self.arch.hidden
+            wp, wa, wd, wm = (w.T.contiguous().numpy()
+                              for w in first.weight.detach().split(h, dim=1))
+            self.wp, self.wa, self.first_bias = wp, wa, first.bias.detach().numpy().copy()
+            self.w_pair = np.concatenate([wd, wm])  # (2H, C): [|p - a|, p * a] -> hidden
+            self.w_out = (last.weight[1] - last.weight[0]).detach().numpy().copy()
+            self.b_out = float(last.bias[1] - last.bias[0])
+        else:  # concat: Z1 - Z0 = w_p . F(d) + w_a . F(a) + b, additively separable
+            w = (head.fc.weight[1] - head.fc.weight[0]).detach().numpy()
+            d = self.arch.feature_dim
+            self.wp, self.wa = w[:d].copy(), w[d:].copy()
+            self.b_out = float(head.fc.bias[1] - head.fc.bias[0])
+
     def project(self, features: np.ndarray) -> np.ndarray:
-        """(N, D) detection features -> (N, H) projections p = W F(d), fp32 (concat: F(d))."""
+        """(N, D) detection features -> (N, H) projections p = W F(d), fp32 (concat: F(d);
+        a head without an LSTM: (N, 0), it keeps no projections)."""
+        if not self.arch.uses_lstm:
+            return np.zeros((len(features), 0), np.float32)
         if not self.interaction:
             return features
         with torch.inference_mode():
@@ -70,14 +77,17 @@ class HeadInference:
     def history_entries(self, projected: np.ndarray) -> np.ndarray:
         """What a track history stores for each projection: the LSTM's input, rounded once
         (bf16 bit patterns as int16, or fp32)."""
-        if not self.bf16:
+        if not self.bf16 or self.lstm_weights is None:
             return projected
         with torch.inference_mode():
             return torch.from_numpy(projected).to(torch.bfloat16).view(torch.int16).numpy()
 
     def encode(self, histories: np.ndarray) -> np.ndarray:
-        """(A, T, H) history entries, most recent first -> (A, hidden) fp32 agents F(a)."""
+        """(A, T, H) history entries, most recent first -> (A, hidden) fp32 agents F(a)
+        (a head without an LSTM: (A, 0))."""
         count = len(histories)
+        if self.lstm_weights is None:
+            return np.zeros((count, 0), np.float32)
         padded = -(-count // 8) * 8
         if padded != count:
             histories = np.concatenate(
@@ -101,15 +111,9 @@ class HeadInference:
         """MS-DoAS of paired (P, H) projections, (P, hidden) agents and, for the evidence
         contrasts, their (P, T + 3) evidence (:func:`evidence_from_distances`) and, for the
         coherence one, their (P, T, 4) elements (:func:`coherence_from_squared`)."""
-        if not self.interaction:
+        if self.arch.contrast == "concat":
             return _logistic(p @ self.wp + agents @ self.wa + self.b_out)
-        pair = np.concatenate([np.abs(p - agents), p * agents], axis=1)
-        hidden = pair @ self.w_pair
-        hidden += p @ self.wp
-        hidden += agents @ self.wa
-        hidden += self.first_bias
-        np.maximum(hidden, 0.0, out=hidden)
-        logit = hidden @ self.w_out + self.b_out
+        logit = self._interaction_logit(p, agents) if self.interaction else np.zeros(len(p))
         if self.arch.uses_evidence:
             if evidence is None:
                 raise ValueError("the evidence contrast needs each pair's evidence")
@@ -119,6 +123,16 @@ class HeadInference:
                 raise ValueError("the coherence contrast needs each pair's coherence elements")
             logit += _coherence_logit(self.coherence_layers, elements)
         return _logistic(logit)
+
+    def _interaction_logit(self, p: np.ndarray, agents: np.ndarray) -> np.ndarray:
+        """Z1 - Z0 of the interaction layer, its first FC split by input blocks."""
+        pair = np.concatenate([np.abs(p - agents), p * agents], axis=1)
+        hidden = pair @ self.w_pair
+        hidden += p @ self.wp
+        hidden += agents @ self.wa
+        hidden += self.first_bias
+        np.maximum(hidden, 0.0, out=hidden)
+        return hidden @ self.w_out + self.b_out
 
     def doas_matrix(self, p: np.ndarray, agents: np.ndarray,
                     evidence: np.ndarray | None = None,

@@ -3,9 +3,13 @@ track state and the tracker both read them without importing each other."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 from msdoas.config import StageSettings
+from msdoas.errors import MsdoasError
 
 #: what a matched track reports: its matched detection's box, or the Kalman-corrected box
 #: (which lags a detection it was matched to at a low IoU)
@@ -51,3 +55,13 @@ class TrackerSettings(StageSettings):
             raise ValueError(f"report_box must be one of {REPORT_BOXES}, not "
                              f"{self.report_box!r}")
 
+
+def chosen_settings(table_path: Path, variant: str) -> dict[str, Any]:
+    """The winner of a tune table (one variant's ``results/tuning/<variant>.csv``)."""
+    import pandas as pd
+    table = pd.read_csv(table_path, keep_default_na=False)
+    chosen = table[(table["chosen"].astype(str) == "True") & (table["variant"] == variant)]
+    if len(chosen) != 1:
+        raise MsdoasError(f"{table_path}: {len(chosen)} chosen rows for {variant}, not 1: "
+                          "rerun the tune target (snakemake --cores 2 tune)")
+    return json.loads(chosen["settings"].iloc[0])

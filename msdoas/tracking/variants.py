@@ -36,11 +36,37 @@ NEEDS = {MULTI_SHOT: Needs(features=True, head=True),
 VARIANTS = tuple(NEEDS)
 
 
+#: ``<strategy>@<variant>``: a variant's strategy run with another variant's settings (its
+#: tracker.variant_settings and tune winners), e.g. ``ssdoas@msdoas``
+SETTINGS_OF = "@"
+
+
+def strategy_of(variant: str) -> str:
+    """The appearance strategy of a (possibly ``strategy@settings``) variant name."""
+    return variant.partition(SETTINGS_OF)[0]
+
+
+def settings_variant_of(variant: str) -> str:
+    """The variant whose settings ``variant`` tracks with (its own, or the one after @)."""
+    strategy, _, donor = variant.partition(SETTINGS_OF)
+    return donor or strategy
+
+
+def settings_swaps(variants: list[str]) -> list[str]:
+    """The comparison variants ``all`` also tracks: ssdoas with msdoas's settings, where
+    both run, so that a table tells how much of their gap is appearance and how much is
+    settings."""
+    return ([f"{SINGLE_SHOT}{SETTINGS_OF}{MULTI_SHOT}"]
+            if SINGLE_SHOT in variants and MULTI_SHOT in variants else [])
+
+
 def needs_of(variant: str) -> Needs:
-    """What ``variant`` needs; a name that is no variant is an error naming them."""
-    if variant not in NEEDS:
-        raise ValueError(f"tracker variant must be one of {VARIANTS}, not {variant!r}")
-    return NEEDS[variant]
+    """What ``variant`` (or ``strategy@settings``) needs; a name that is no variant is an
+    error naming them."""
+    for name in (strategy_of(variant), settings_variant_of(variant)):
+        if name not in NEEDS:
+            raise ValueError(f"tracker variant must be one of {VARIANTS}, not {variant!r}")
+    return NEEDS[strategy_of(variant)]
 
 
 def reads_setting(variant: str, key: str) -> bool:

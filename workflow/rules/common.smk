@@ -4,8 +4,8 @@ import shlex
 
 from msdoas import pipeline
 from msdoas.provenance import code_version
-from msdoas.settings import head_seed, settings_json
-from msdoas.tracking.variants import needs_of
+from msdoas.settings import REFERENCE_HEADS, head_seed, reference_heads, settings_json
+from msdoas.tracking.variants import needs_of, settings_variant_of
 
 SEQUENCES = pipeline.sequences(config)
 UNIQUE_SEQUENCES = pipeline.unique_sequences(config)
@@ -43,6 +43,12 @@ def synth_root_of(seqinfo):
 def test_set_paths(indices):
     """The tracklet files of the test sets TS<j>, j in ``indices``."""
     return expand("results/tracklets/TS{j}.parquet", j=indices)
+
+
+def own_validation_set(head):
+    """The VALi tracklets of a head trained on TRi (``TR4``, ``lstm-TR4``): its threshold
+    for the deployable accuracy of the tables is chosen there."""
+    return f"results/tracklets/VAL{head[-1]}.parquet"
 
 
 def evaluate_shell(model):
@@ -84,7 +90,7 @@ def tracking_inputs(wildcards):
     inputs = appearance_inputs(wildcards.variant,
                                f"results/detections/{TRACKED[wildcards.seq].base}")
     if USE_TUNED:
-        inputs["tuned"] = f"results/tuning/{wildcards.variant}.csv"
+        inputs["tuned"] = f"results/tuning/{settings_variant_of(wildcards.variant)}.csv"
     return inputs
 
 

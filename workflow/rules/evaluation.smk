@@ -1,31 +1,31 @@
 # Stage 6, evaluation: every head TRi on every test set TSj (the 5x5 matrix), the
 # single-shot baseline and the literal head on each TSj; tables and ROC figures.
 
-ABLATION = config["evaluation"]["ablation_train_set"]
-BASELINE = config["evaluation"]["baseline_train_set"]
+TRAINED_HEADS = [f"TR{i}" for i in range(1, 6)] + reference_heads(config)
 MATRIX_ROCS = expand("results/roc/TR{i}_TS{j}.csv", i=range(1, 6), j=range(1, 6))
-EXTRA_ROCS = (expand("results/roc/ssdoas_TS{j}.csv", j=range(1, 6))
-              + expand("results/roc/distances-{tr}_TS{j}.csv", tr=BASELINE, j=range(1, 6))
-              + expand("results/roc/concat-{tr}_TS{j}.csv", tr=ABLATION, j=range(1, 6)))
+EXTRA_ROCS = expand("results/roc/ssdoas_TS{j}.csv", j=range(1, 6)) + expand(
+    "results/roc/{head}_TS{j}.csv", head=reference_heads(config), j=range(1, 6))
+VALIDATION_ROCS = expand("results/roc/{head}_VAL.csv", head=TRAINED_HEADS)
 ROC_FIGURES = expand("results/figures/roc_TR{i}.png", i=range(1, 6)) + expand(
     "results/figures/roc_TS{j}.png", j=range(1, 6))
 
 
 wildcard_constraints:
-    head=r"((concat|distances)-)?TR[1-5]",
+    head=rf"(({'|'.join(REFERENCE_HEADS)})-)?TR[1-5]",
 
 
 TEST_SETS = test_set_paths(range(1, 6))
 
 
 rule evaluate_head:
-    """One head on the five test sets: one job loads the features and the head once."""
+    """One head on the five test sets and on its own VALi (``{head}_VAL.csv``, where the
+    tables choose its deployable threshold): one job loads the features and the head once."""
     input:
         model="results/heads/{head}.pt",
-        tracklets=TEST_SETS,
+        tracklets=lambda w: TEST_SETS + [own_validation_set(w.head)],
         features=FEATURES,
     output:
-        expand("results/roc/{{head}}_TS{j}.csv", j=range(1, 6)),
+        expand("results/roc/{{head}}_TS{j}.csv", j=range(1, 6)) + ["results/roc/{head}_VAL.csv"],
     params:
         code=code_version("evaluate"),
     threads: 1
@@ -63,9 +63,10 @@ rule evaluate_single_shot:
 
 rule tables:
     """Tables 2 and 3 of the paper: maximum F1 and accuracy with their thresholds (over
-    every ROC point and over the paper's 0.05 grid), and the AUC of every cell."""
+    every ROC point and over the paper's 0.05 grid), each trained head's value at the
+    threshold chosen on its own VALi, and the AUC of every cell."""
     input:
-        MATRIX_ROCS + EXTRA_ROCS,
+        MATRIX_ROCS + EXTRA_ROCS + VALIDATION_ROCS,
     output:
         f1=report("results/tables/f1.csv", caption="../report/f1.rst", category="Tables"),
         accuracy=report("results/tables/accuracy.csv", caption="../report/accuracy.rst",

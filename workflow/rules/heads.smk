@@ -1,9 +1,5 @@
 # Stage 5, heads: one MS-DoAS head per training set TR1..TR5 (model selection on VALi), and
-# the literal separable "concat" head as an ablation.
-
-
-
-REFERENCE_HEADS = ("concat", "distances")  # the literal head, the distance-set baseline
+# the reference heads of the tables (msdoas.settings.REFERENCE_HEADS).
 
 
 wildcard_constraints:
@@ -40,8 +36,10 @@ rule train_head:
 
 rule train_reference_head:
     """The reference rows of the tables: the paper's literal concatenate + FC head
-    (``concat``, additively separable: the ablation) and the distance-set baseline
-    (``distances``: an MLP on the sorted single-shot distances, no LSTM)."""
+    (``concat``, additively separable: the ablation), the distance-set baseline
+    (``distances``: an MLP on the sorted single-shot distances, no LSTM), the default with
+    the LSTM and interaction branches (``lstm``) and the paper's architecture trained as the
+    paper trains it (``paper``)."""
     input:
         train="results/tracklets/TR{i}.parquet",
         val="results/tracklets/VAL{i}.parquet",
@@ -52,7 +50,7 @@ rule train_reference_head:
     params:
         code=code_version("train-head"),
         settings=lambda w: settings_json(config, "train-head", train_set=f"TR{w.i}",
-                                         contrast=w.reference),
+                                         reference=w.reference),
         seed=lambda w: head_seed(config, f"TR{w.i}"),
     threads: 1
     resources:

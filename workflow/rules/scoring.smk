@@ -6,7 +6,8 @@ MOT_TABLES = expand("results/tables/mot_{variant}.csv", variant=REPORTED_VARIANT
 # A MOTChallenge submission of every tracked test-folder sequence without gt (each detector
 # copy), per variant: results/submission/<variant>.zip.
 SUBMITTED = [name for name, ref in TRACKED.items() if ref.split == "test" and not ref.has_gt]
-SUBMISSIONS = (expand("results/submission/{variant}.zip", variant=REPORTED_VARIANTS)
+SUBMISSIONS = (expand("results/submission/{variant}.zip",
+                      variant=[v for v in REPORTED_VARIANTS if v not in SWAPS])
                if SUBMITTED else [])
 # what `all` asks of tracking and scoring
 TRACKING_TARGETS = []

@@ -7,6 +7,7 @@ import re
 
 from msdoas.mot.sequences import preferred_detector
 from msdoas.tracking.interpolation import INTERPOLATED_SUFFIX
+from msdoas.tracking.variants import settings_swaps
 
 TRACKED = {ref.name: ref for ref in pipeline.tracked_sequences(config)}
 TRACKED_BY_BASE = pipeline.group_by_base(TRACKED.values())
@@ -19,7 +20,8 @@ VARIANTS = config["tracker"]["variants"]  # online: the tracker's own output
 # the variants of interpolation.variants that are tracked
 INTERPOLATED = [f"{v}{INTERPOLATED_SUFFIX}"
                 for v in config.get("interpolation", {}).get("variants", []) if v in VARIANTS]
-REPORTED_VARIANTS = VARIANTS + INTERPOLATED  # scored, exported and submitted
+SWAPS = settings_swaps(VARIANTS)  # ssdoas@msdoas: ssdoas with msdoas's settings
+REPORTED_VARIANTS = VARIANTS + SWAPS + INTERPOLATED  # scored, exported and submitted
 REPORTED_PATTERN = "|".join(re.escape(v) for v in REPORTED_VARIANTS)  # their {variant}
 TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
 OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
@@ -27,7 +29,8 @@ OVERLAY_SEQUENCE = next((n for n, r in TRACKED.items() if r.detector == OVERLAY_
 
 
 wildcard_constraints:
-    variant="|".join(VARIANTS),  # online; the rules that take offline ones too say so
+    variant="|".join(re.escape(v) for v in VARIANTS + SWAPS),  # online; the rules that take
+    # offline ones too say so
     tracked_base="|".join(re.escape(b) for b in EMBEDDED_BY_BASE) or "^$",
 
 

@@ -211,7 +211,7 @@ properties:
     required: [hidden, contrast, contrast_hidden, evidence_hidden, coherence_hidden, optimizer, epochs, batch_size, lr, weight_decay, seed]
     properties: &head_properties
       hidden: {description: LSTM hidden size (the agent feature F(a))., type: integer, minimum: 1, maximum: 4096}
-      contrast: {description: "coherence (default: evidence plus a set branch over the history's elements, each with its distance to x0 and its agreement with the rest of the history), evidence (interaction plus the per-element single-shot distances), interaction (F(d) and F(a) only) or concat (the literal, separable layer).", enum: [coherence, evidence, interaction, concat]}
+      contrast: {description: "distance_sets (default: the evidence and coherence branches over the history's distances, no LSTM), coherence (distance_sets plus the LSTM and interaction branches), evidence (interaction plus the per-element single-shot distances), interaction (the paper's LSTM with F(d) and F(a) compared), concat (the literal, separable layer) or distances (the evidence branch alone).", enum: [distance_sets, coherence, evidence, interaction, concat, distances]}
       contrast_hidden: {description: Hidden units of the interaction contrast layer., type: integer, minimum: 1, maximum: 4096}
       evidence_hidden: {description: Hidden units of the evidence layer (the evidence contrast and the distance-set baseline)., type: integer, minimum: 1, maximum: 4096}
       coherence_hidden: {description: Hidden units of the coherence branch (per element and after pooling)., type: integer, minimum: 1, maximum: 4096}
@@ -235,11 +235,13 @@ properties:
   evaluation:
     type: object
     additionalProperties: false
-    required: [ablation_train_set, ablation_epochs, baseline_train_set, spread_seeds]
+    required: [ablation_train_set, ablation_epochs, baseline_train_set, lstm_train_sets, paper_train_sets, spread_seeds]
     properties:
       ablation_train_set: {description: Training set of the literal concat head., enum: [TR1, TR2, TR3, TR4, TR5]}
       ablation_epochs: {description: "Epochs of the literal concat head (in place of head.epochs): its separable layer stays at chance however long it trains.", type: integer, minimum: 1, maximum: 1000}
       baseline_train_set: {description: "Training set of the distance-set baseline (an MLP on the sorted single-shot distances of x0 to x1..xT, no LSTM).", enum: [TR1, TR2, TR3, TR4, TR5]}
+      lstm_train_sets: {description: "Training sets of the default head plus the LSTM and interaction branches (the ablation that decides whether the default keeps an LSTM).", type: array, items: {enum: [TR1, TR2, TR3, TR4, TR5]}, uniqueItems: true}
+      paper_train_sets: {description: "Training sets of the paper's architecture (LSTM + interaction contrast) trained with Adagrad, lr 0.05, weight decay 5e-4.", type: array, items: {enum: [TR1, TR2, TR3, TR4, TR5]}, uniqueItems: true}
       spread_seeds:
         description: "head.seed runs of the seed_spread target (not part of all): TR4 and TR5 are trained once per run, and their max accuracy on TS4 and TS5 is given as mean and sd."
         type: array
