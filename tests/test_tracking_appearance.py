@@ -158,7 +158,8 @@ def test_unchanged_histories_are_not_encoded_again(lstm_batches):
     assert lstm_batches == [8]  # one batch for the two matched tracks
 
 
-@pytest.mark.parametrize("contrast", ["coherence", "evidence", "interaction", "concat"])
+@pytest.mark.parametrize("contrast", ["distance_sets", "coherence", "evidence", "interaction",
+                                      "concat"])
 def test_cached_projections_give_the_heads_own_doas(contrast):
     """The tracker keeps projected features (and, for the evidence contrasts, the raw last
     T features and their norms; for the coherence one, their squared distances, updated a

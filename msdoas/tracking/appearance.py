@@ -98,18 +98,22 @@ class AgentMemory(RowArrays):
     shifted on each hit: the LSTM input of a frame is one gather, and no feature is
     projected twice (for a bf16 LSTM, as bf16 bit patterns, see
     :meth:`HeadInference.history_entries`). ``latest`` is read for young tracks only, so it
-    is not updated once a track is mature. ``agent`` keeps the LSTM's F(a) of the current
-    history while ``agent_fresh``: an unmatched track keeps its history, so it is not
-    encoded again.
+    is not updated once a track is mature. ``within`` keeps the squared distances between
+    the ring's slots, one row and column rewritten per hit (a T x D product, not the ring's
+    T x T x D Gram each frame). ``agent`` (the LSTM's F(a)) and ``coherence`` (each
+    element's agreement with the rest of the history) are kept while ``agent_fresh``: an
+    unmatched track keeps its history, so neither is computed again.
     """
 
     latest: np.ndarray  # (A, D) float32 latest features (young tracks)
     history: np.ndarray  # (A, T, H) projections of the last T features (float32, or bf16 bits)
     raw: np.ndarray  # (A, T, D) float32 last T features, a ring (width 0 without evidence)
     raw_norm: np.ndarray  # (A, T) float32 their squared norms
+    within: np.ndarray  # (A, T, T) float32 squared distances between ring slots (coherence)
     newest: np.ndarray  # (A,) the ring slot of the most recent feature
     observed: np.ndarray  # (A,) features seen
     agent: np.ndarray  # (A, hidden) float32 F(a) of the history, valid where agent_fresh
+    coherence: np.ndarray  # (A, T, 3) float32 history coherence, recent first, where fresh
     agent_fresh: np.ndarray  # (A,) bool
 
 
@@ -164,39 +168,52 @@ class MultiShot(MotionOnly):
     def _evidence(self, agent: np.ndarray, high: np.ndarray, pair_rows: np.ndarray,
                   pair_cols: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(P, T + 3) evidence and (P, T, 4) coherence elements of the pairs (None where
-        the head reads none): squared distances of each detection to the track's last T
-        features by one product, ||x||^2 + ||d||^2 - 2 x.d, put most recent first (the raw
-        features are a ring: a hit writes one row, shifts none)."""
+        the head reads none), from the squared distances of each pair's detection to its
+        track's last T features, most recent first."""
         if not self.evidence:
             return None, None
-        memory, T = self.memory, self.memory_length
-        raw = memory.raw[agent]  # (A', T, D)
-        detections = self.features[high]
-        dots = (raw.reshape(-1, raw.shape[2]) @ detections.T).reshape(len(agent), T, -1)
-        squared = memory.raw_norm[agent][:, :, None] + self.norms[high][None, None] - 2 * dots
-        recent_first = (memory.newest[agent][:, None] - np.arange(T)) % T  # (A', T)
-        slots = recent_first[pair_rows]
-        to_query = squared[pair_rows[:, None], slots, pair_cols[:, None]]
+        to_query = self._pair_squared(agent, high, pair_rows, pair_cols)
         if not self.coherence:
             return evidence_from_squared(to_query), None
-        # The history's own distances, only for the tracks with a pair to score (cheaper
-        # than keeping them up to date for every track on every hit): one Gram of the ring
-        # in slot order, its T x T result (not the T x D ring) put most recent first.
-        norms = memory.raw_norm[agent]
-        gram = np.matmul(raw, raw.transpose(0, 2, 1))
-        slot_squared = norms[:, :, None] + norms[:, None] - 2 * gram
-        tracks = np.arange(len(agent))[:, None, None]
-        within = slot_squared[tracks, recent_first[:, :, None], recent_first[:, None]]
-        coherence = history_coherence_from_squared(within)[pair_rows]
+        coherence = self.memory.coherence[agent[pair_rows]]
         return evidence_from_squared(to_query), coherence_from_squared(to_query, coherence)
 
+    def _pair_squared(self, agent: np.ndarray, high: np.ndarray, pair_rows: np.ndarray,
+                      pair_cols: np.ndarray) -> np.ndarray:
+        """(P, T) squared distances ||x||^2 + ||d||^2 - 2 x.d of each pair's detection to
+        its track's ring, most recent first: one (k, D) x (D, T) product per track for its
+        k feasible detections only, as one batched product."""
+        memory, T = self.memory, self.memory_length
+        detections = self.features[high]
+        starts = np.flatnonzero(np.r_[True, pair_rows[1:] != pair_rows[:-1]])  # row-major
+        counts = np.diff(np.r_[starts, len(pair_rows)])
+        place = np.arange(len(pair_rows)) - np.repeat(starts, counts)  # a pair's place in its row
+        padded = np.zeros((len(starts), counts.max(), detections.shape[1]), np.float32)
+        padded[np.repeat(np.arange(len(starts)), counts), place] = detections[pair_cols]
+        rings = memory.raw[agent[pair_rows[starts]]]  # (rows with pairs, T, D)
+        dots = np.matmul(padded, rings.transpose(0, 2, 1))[
+            np.repeat(np.arange(len(starts)), counts), place]  # (P, T)
+        tracks = agent[pair_rows]
+        squared = memory.raw_norm[tracks] + self.norms[high][pair_cols][:, None] - 2 * dots
+        recent_first = (memory.newest[tracks][:, None] - np.arange(T)) % T
+        return np.take_along_axis(squared, recent_first, axis=1)
+
     def _encode_stale(self, rows: np.ndarray) -> None:
-        """F(a) of the tracks ``rows`` whose history changed since it was last encoded."""
+        """F(a) and the history coherence of the tracks ``rows`` whose history changed
+        since they were last computed."""
         memory = self.memory
         stale = rows[~memory.agent_fresh[rows]]
-        if len(stale):
-            memory.agent[stale] = self.scorer.encode(memory.history[stale])
-            memory.agent_fresh[stale] = True
+        if not len(stale):
+            return
+        memory.agent[stale] = self.scorer.encode(memory.history[stale])
+        if self.coherence:
+            T = self.memory_length
+            recent_first = (memory.newest[stale][:, None] - np.arange(T)) % T
+            tracks = np.arange(len(stale))[:, None, None]
+            within = memory.within[stale][tracks, recent_first[:, :, None],
+                                          recent_first[:, None]]
+            memory.coherence[stale] = history_coherence_from_squared(within)
+        memory.agent_fresh[stale] = True
 
     def remember(self, rows: np.ndarray, dets: np.ndarray) -> None:
         memory = self.memory
@@ -211,7 +228,20 @@ class MultiShot(MotionOnly):
             slot = memory.newest[rows] = (memory.newest[rows] + 1) % self.memory_length
             memory.raw[rows, slot] = self.features[dets]
             memory.raw_norm[rows, slot] = self.norms[dets]
+            if self.coherence:
+                self._rewrite_within(rows, slot)
         memory.agent_fresh[rows] = False
+
+    def _rewrite_within(self, rows: np.ndarray, slots: np.ndarray) -> None:
+        """The ring distances of the slots just written: one row and column per track."""
+        memory = self.memory
+        rings = memory.raw[rows]  # (M, T, D)
+        dots = np.matmul(rings, rings[np.arange(len(rows)), slots][:, :, None])[..., 0]
+        norms = memory.raw_norm[rows]
+        squared = norms + norms[np.arange(len(rows)), slots][:, None] - 2 * dots
+        squared[np.arange(len(rows)), slots] = 0.0
+        memory.within[rows, slots] = squared
+        memory.within[rows, :, slots] = squared
 
     def born(self, dets: np.ndarray) -> None:
         n = len(dets)
@@ -223,9 +253,13 @@ class MultiShot(MotionOnly):
         if self.evidence:
             raw[:, 0] = self.features[dets]
             raw_norm[:, 0] = self.norms[dets]
-        new = AgentMemory(self.features[dets], history, raw, raw_norm, np.zeros(n, np.int64),
+        ring = self.memory_length if self.coherence else 0
+        new = AgentMemory(self.features[dets], history, raw, raw_norm,
+                          np.zeros((n, ring, ring), np.float32), np.zeros(n, np.int64),
                           np.ones(n, np.int64),
                           np.zeros((n, self.scorer.hidden_size), np.float32),
+                          np.zeros((n, self.memory_length if self.coherence else 0, 3),
+                                   np.float32),
                           np.zeros(n, bool))
         self.memory = new if self.memory is None else self.memory.extend(new)
 
