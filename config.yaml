@@ -90,7 +90,7 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
   epochs: 12             # the epoch with the best VALi accuracy is kept
   batch_size: 128
   lr: 0.005              # of head.optimizer (Adagrad, the paper's: 0.05)
-  weight_decay: 0        # L2 weight decay (the paper's 0.0005 costs Adam 0.2 points on VAL4)
+  weight_decay: 0        # L2 weight decay (the paper's: 0.0005, with Adagrad)
   bf16: auto             # bf16 autocast in training: auto (where native), true, false
   seed: 0                # run of the heads: run s trains TRi from seed + i + 1000 s
                          # (0: the default; seed_spread trains evaluation.spread_seeds)
@@ -99,8 +99,7 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
 
 evaluation:
   ablation_train_set: TR5   # the literal concat head is trained on this set
-  ablation_epochs: 4        # ... for this many epochs (its separable layer stays at chance
-                            # however long it trains: docs/experiments.md)
+  ablation_epochs: 4        # ... for this many epochs (in place of head.epochs)
   baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
   lstm_train_sets: [TR4, TR5]  # the default head plus the LSTM and interaction branches
   paper_train_sets: [TR4]   # the paper's architecture (LSTM + interaction contrast), trained
