@@ -172,31 +172,12 @@ class MultiShot(MotionOnly):
         track's last T features, most recent first."""
         if not self.evidence:
             return None, None
-        to_query = self._pair_squared(agent, high, pair_rows, pair_cols)
+        to_query = pair_ring_squared(self.memory, agent[pair_rows], self.features[high][pair_cols],
+                                     self.norms[high][pair_cols])
         if not self.coherence:
             return evidence_from_squared(to_query), None
         coherence = self.memory.coherence[agent[pair_rows]]
         return evidence_from_squared(to_query), coherence_from_squared(to_query, coherence)
-
-    def _pair_squared(self, agent: np.ndarray, high: np.ndarray, pair_rows: np.ndarray,
-                      pair_cols: np.ndarray) -> np.ndarray:
-        """(P, T) squared distances ||x||^2 + ||d||^2 - 2 x.d of each pair's detection to
-        its track's ring, most recent first: one (k, D) x (D, T) product per track for its
-        k feasible detections only, as one batched product."""
-        memory, T = self.memory, self.memory_length
-        detections = self.features[high]
-        starts = np.flatnonzero(np.r_[True, pair_rows[1:] != pair_rows[:-1]])  # row-major
-        counts = np.diff(np.r_[starts, len(pair_rows)])
-        place = np.arange(len(pair_rows)) - np.repeat(starts, counts)  # a pair's place in its row
-        padded = np.zeros((len(starts), counts.max(), detections.shape[1]), np.float32)
-        padded[np.repeat(np.arange(len(starts)), counts), place] = detections[pair_cols]
-        rings = memory.raw[agent[pair_rows[starts]]]  # (rows with pairs, T, D)
-        dots = np.matmul(padded, rings.transpose(0, 2, 1))[
-            np.repeat(np.arange(len(starts)), counts), place]  # (P, T)
-        tracks = agent[pair_rows]
-        squared = memory.raw_norm[tracks] + self.norms[high][pair_cols][:, None] - 2 * dots
-        recent_first = (memory.newest[tracks][:, None] - np.arange(T)) % T
-        return np.take_along_axis(squared, recent_first, axis=1)
 
     def _encode_stale(self, rows: np.ndarray) -> None:
         """F(a) and the history coherence of the tracks ``rows`` whose history changed
@@ -207,12 +188,7 @@ class MultiShot(MotionOnly):
             return
         memory.agent[stale] = self.scorer.encode(memory.history[stale])
         if self.coherence:
-            T = self.memory_length
-            recent_first = (memory.newest[stale][:, None] - np.arange(T)) % T
-            tracks = np.arange(len(stale))[:, None, None]
-            within = memory.within[stale][tracks, recent_first[:, :, None],
-                                          recent_first[:, None]]
-            memory.coherence[stale] = history_coherence_from_squared(within)
+            memory.coherence[stale] = ring_coherence(memory, stale)
         memory.agent_fresh[stale] = True
 
     def remember(self, rows: np.ndarray, dets: np.ndarray) -> None:
@@ -229,19 +205,8 @@ class MultiShot(MotionOnly):
             memory.raw[rows, slot] = self.features[dets]
             memory.raw_norm[rows, slot] = self.norms[dets]
             if self.coherence:
-                self._rewrite_within(rows, slot)
+                rewrite_ring_distances(memory, rows, slot)
         memory.agent_fresh[rows] = False
-
-    def _rewrite_within(self, rows: np.ndarray, slots: np.ndarray) -> None:
-        """The ring distances of the slots just written: one row and column per track."""
-        memory = self.memory
-        rings = memory.raw[rows]  # (M, T, D)
-        dots = np.matmul(rings, rings[np.arange(len(rows)), slots][:, :, None])[..., 0]
-        norms = memory.raw_norm[rows]
-        squared = norms + norms[np.arange(len(rows)), slots][:, None] - 2 * dots
-        squared[np.arange(len(rows)), slots] = 0.0
-        memory.within[rows, slots] = squared
-        memory.within[rows, :, slots] = squared
 
     def born(self, dets: np.ndarray) -> None:
         n = len(dets)
@@ -266,6 +231,51 @@ class MultiShot(MotionOnly):
     def keep(self, keep: np.ndarray) -> None:
         if self.memory is not None:
             self.memory = self.memory.select(keep)
+
+
+def _recent_first(newest: np.ndarray, length: int) -> np.ndarray:
+    """(A, T) ring slots of each track, most recent first."""
+    return (newest[:, None] - np.arange(length)) % length
+
+
+def pair_ring_squared(memory: AgentMemory, tracks: np.ndarray, detections: np.ndarray,
+                      norms: np.ndarray) -> np.ndarray:
+    """(P, T) squared distances ||x||^2 + ||d||^2 - 2 x.d of each pair's (P, D) detection
+    to its track's ring, most recent first; ``tracks`` sorted (row-major pairs), so each
+    track's k feasible detections go through one batched (k, D) x (D, T) product."""
+    starts = np.flatnonzero(np.r_[True, tracks[1:] != tracks[:-1]])
+    counts = np.diff(np.r_[starts, len(tracks)])
+    group = np.repeat(np.arange(len(starts)), counts)  # each pair's track among those
+    place = np.arange(len(tracks)) - starts[group]  # and its place among that track's pairs
+    padded = np.zeros((len(starts), counts.max(), detections.shape[1]), np.float32)
+    padded[group, place] = detections
+    rings = memory.raw[tracks[starts]]  # (tracks with pairs, T, D)
+    dots = np.matmul(padded, rings.transpose(0, 2, 1))[group, place]
+    squared = memory.raw_norm[tracks] + norms[:, None] - 2 * dots
+    return np.take_along_axis(squared, _recent_first(memory.newest[tracks], dots.shape[1]),
+                              axis=1)
+
+
+def rewrite_ring_distances(memory: AgentMemory, rows: np.ndarray, slots: np.ndarray) -> None:
+    """``memory.within`` after ``slots`` of ``rows`` were written: one row and column per
+    track (a T x D product, not the ring's Gram)."""
+    each = np.arange(len(rows))
+    rings = memory.raw[rows]  # (M, T, D)
+    dots = np.matmul(rings, rings[each, slots][:, :, None])[..., 0]
+    norms = memory.raw_norm[rows]
+    squared = norms + norms[each, slots][:, None] - 2 * dots
+    squared[each, slots] = 0.0
+    memory.within[rows, slots] = squared
+    memory.within[rows, :, slots] = squared
+
+
+def ring_coherence(memory: AgentMemory, rows: np.ndarray) -> np.ndarray:
+    """(M, T, 3) history coherence of ``rows`` from their ring distances, most recent
+    first (:func:`msdoas.doas.history_coherence_from_squared`)."""
+    recent_first = _recent_first(memory.newest[rows], memory.within.shape[1])
+    tracks = np.arange(len(rows))[:, None, None]
+    within = memory.within[rows][tracks, recent_first[:, :, None], recent_first[:, None]]
+    return history_coherence_from_squared(within)
 
 
 STRATEGIES = {MULTI_SHOT: MultiShot, SINGLE_SHOT: SingleShot, MOTION: MotionOnly}
