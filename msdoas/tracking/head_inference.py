@@ -11,20 +11,16 @@ from msdoas.head.model import MSDoASHead
 
 
 class HeadInference:
-    """The head at tracking time: its weights split and laid out once, each frame's maths on
-    NumPy arrays in a handful of calls.
+    """The head at tracking time, its weights split and laid out once.
 
-    A tracker asks the head, per frame, for a projection of ~25 detections, one LSTM pass
-    over ~25 track histories and the DoAS of ~30 (track, detection) pairs; through the
-    ``nn.Module`` calls that is mostly dispatch. Here the first FC layer of the contrast is
-    split by its input blocks (p and F(a) once per detection and per agent, only the pair
-    terms per pair), the LSTM is one ``torch.lstm`` call on a batch padded to a multiple of
-    8 (oneDNN builds a kernel per shape) and the two-way softmax is the logistic of the
-    logit difference. With ``bf16`` the LSTM runs in bfloat16 (AMX; 2.5x faster) and
-    :meth:`history_entries` rounds its inputs once, to bf16 bit patterns kept as int16
-    (NumPy has no bfloat16); everything else stays fp32. A head without an LSTM
-    (``distance_sets``, ``distances``) keeps no projections: its DoAS is the distance
-    branches' alone.
+    Per frame a tracker asks for a projection of ~25 detections, one LSTM pass over ~25
+    histories and the DoAS of ~30 pairs; through ``nn.Module`` calls that is mostly
+    dispatch. Here the contrast's first FC is split by input blocks (p and F(a) once per
+    detection and agent, only the pair terms per pair), the LSTM is one ``torch.lstm`` call
+    on a batch padded to a multiple of 8 (oneDNN builds a kernel per shape), the softmax is
+    the logistic of the logit difference. With ``bf16`` the LSTM runs in bfloat16 (AMX)
+    from inputs rounded once (:meth:`history_entries`, bf16 bits as int16); the rest is
+    fp32. A head without an LSTM keeps no projections: its DoAS is its distance branches'.
     """
 
     def __init__(self, head: MSDoASHead, bf16: bool = False) -> None:
@@ -47,21 +43,10 @@ class HeadInference:
                              for w in head.lstm._flat_weights]
         self.hidden_size = head.lstm.hidden_size
         if self.interaction:
-            self.project_weight = head.project.weight.detach().T.contiguous()
-            self.project_bias = head.project.bias.detach().clone()
-            first, last = head.fc[0], head.fc[2]
-            h = self.arch.hidden
-            wp, wa, wd, wm = (w.T.contiguous().numpy()
-                              for w in first.weight.detach().split(h, dim=1))
-            self.wp, self.wa, self.first_bias = wp, wa, first.bias.detach().numpy().copy()
-            self.w_pair = np.concatenate([wd, wm])  # (2H, C): [|p - a|, p * a] -> hidden
-            self.w_out = (last.weight[1] - last.weight[0]).detach().numpy().copy()
-            self.b_out = float(last.bias[1] - last.bias[0])
-        else:  # concat: Z1 - Z0 = w_p . F(d) + w_a . F(a) + b, additively separable
-            w = (head.fc.weight[1] - head.fc.weight[0]).detach().numpy()
-            d = self.arch.feature_dim
-            self.wp, self.wa = w[:d].copy(), w[d:].copy()
-            self.b_out = float(head.fc.bias[1] - head.fc.bias[0])
+            (self.project_weight, self.project_bias, self.wp, self.wa, self.first_bias,
+             self.w_pair, self.w_out, self.b_out) = _split_interaction(head)
+        else:
+            self.wp, self.wa, self.b_out = _split_concat(head)
 
     def project(self, features: np.ndarray) -> np.ndarray:
         """(N, D) detection features -> (N, H) projections p = W F(d), fp32 (concat: F(d);
@@ -143,6 +128,26 @@ class HeadInference:
         flat = (None if x is None else x.reshape(len(rows), *x.shape[2:])
                 for x in (evidence, elements))
         return self.pair_doas(p[cols], agents[rows], *flat).reshape(len(agents), len(p))
+
+
+def _split_interaction(head: MSDoASHead) -> tuple:
+    """The interaction layer's weights by input block: the projection W (transposed) and
+    its bias, the first FC's blocks for p and F(a), its bias, its pair blocks [|p - a|,
+    p * a] stacked (2H, C), and the logit difference's weights and bias."""
+    first, last = head.fc[0], head.fc[2]
+    wp, wa, wd, wm = (w.T.contiguous().numpy()
+                      for w in first.weight.detach().split(head.arch.hidden, dim=1))
+    return (head.project.weight.detach().T.contiguous(), head.project.bias.detach().clone(),
+            wp, wa, first.bias.detach().numpy().copy(), np.concatenate([wd, wm]),
+            (last.weight[1] - last.weight[0]).detach().numpy().copy(),
+            float(last.bias[1] - last.bias[0]))
+
+
+def _split_concat(head: MSDoASHead) -> tuple[np.ndarray, np.ndarray, float]:
+    """The literal layer's Z1 - Z0 = w_p . F(d) + w_a . F(a) + b (additively separable)."""
+    w = (head.fc.weight[1] - head.fc.weight[0]).detach().numpy()
+    d = head.arch.feature_dim
+    return w[:d].copy(), w[d:].copy(), float(head.fc.bias[1] - head.fc.bias[0])
 
 
 def _relu_layers(*stacks: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
