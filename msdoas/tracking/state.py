@@ -67,6 +67,21 @@ class TrackState(RowArrays):
         return cls(ids, mean, cov, np.ones(n, np.int64), np.ones(n, np.int64),
                    np.zeros(n, np.int64), np.full(n, confirmed), scores, boxes)
 
+    def record_hits(self, rows: np.ndarray, scores: np.ndarray, boxes: np.ndarray,
+                    min_hits: int) -> None:
+        """Rows matched this frame to detections with ``scores`` and ``boxes``; confirmed
+        once ``min_hits`` matches in a row."""
+        self.streak[rows] += 1
+        self.hits[rows] += 1
+        self.since_update[rows] = 0
+        self.score[rows], self.box[rows] = scores, boxes
+        self.confirmed[rows] |= self.streak[rows] >= min_hits
+
+    def record_misses(self, rows: np.ndarray) -> None:
+        """Rows unmatched this frame."""
+        self.since_update[rows] += 1
+        self.streak[rows] = 0
+
     def predict(self, kalman: "KalmanFilter") -> np.ndarray | None:
         """Kalman-predict every track; their projected covariances (None without tracks)."""
         if not len(self):

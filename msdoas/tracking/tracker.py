@@ -150,12 +150,7 @@ class Tracker:
         state.mean[rows], state.cov[rows] = self.kalman.update(
             state.mean[rows], state.cov[rows], measured[dets], projected_cov[rows])
         self.appearance.remember(rows, dets)
-        state.streak[rows] += 1
-        state.hits[rows] += 1
-        state.since_update[rows] = 0
-        state.score[rows] = scores[dets]
-        state.box[rows] = boxes[dets]
-        state.confirmed[rows] |= state.streak[rows] >= self.settings.min_hits
+        state.record_hits(rows, scores[dets], boxes[dets], self.settings.min_hits)
 
     def _births(self, dets: np.ndarray, measured: np.ndarray, scores: np.ndarray,
                 boxes: np.ndarray) -> None:
@@ -173,8 +168,7 @@ class Tracker:
     def _age_and_prune(self, missed: np.ndarray) -> None:
         """Age the ``missed`` rows (births append after them); end lost and tentative ones."""
         state = self.state
-        state.since_update[missed] += 1
-        state.streak[missed] = 0
+        state.record_misses(missed)
         self.coasting.missed(state, missed, self.settings)
         keep = (state.since_update <= self.settings.max_age) & (
             state.confirmed | (state.since_update == 0))
