@@ -99,10 +99,12 @@ class AgentMemory(RowArrays):
     projected twice (for a bf16 LSTM, as bf16 bit patterns, see
     :meth:`HeadInference.history_entries`). ``latest`` is read for young tracks only, so it
     is not updated once a track is mature. ``within`` keeps the squared distances between
-    the ring's slots, one row and column rewritten per hit (a T x D product, not the ring's
-    T x T x D Gram each frame). ``agent`` (the LSTM's F(a)) and ``coherence`` (each
-    element's agreement with the rest of the history) are kept while ``agent_fresh``: an
-    unmatched track keeps its history, so neither is computed again.
+    the ring's slots; a hit only marks its slot ``stale``, and the slot's row and column
+    are rewritten when the track is next scored, in the same product as that frame's pair
+    distances (most matches are settled by motion and never scored: no ring is read for
+    them). ``agent`` (the LSTM's F(a)) and ``coherence`` (each element's agreement with
+    the rest of the history) are kept while ``agent_fresh``: an unmatched track keeps its
+    history, so neither is computed again.
     """
 
     latest: np.ndarray  # (A, D) float32 latest features (young tracks)
@@ -110,6 +112,7 @@ class AgentMemory(RowArrays):
     raw: np.ndarray  # (A, T, D) float32 last T features, a ring (width 0 without evidence)
     raw_norm: np.ndarray  # (A, T) float32 their squared norms
     within: np.ndarray  # (A, T, T) float32 squared distances between ring slots (coherence)
+    stale: np.ndarray  # (A, T) bool: ring slots whose ``within`` row is out of date
     newest: np.ndarray  # (A,) the ring slot of the most recent feature
     observed: np.ndarray  # (A,) features seen
     agent: np.ndarray  # (A, hidden) float32 F(a) of the history, valid where agent_fresh
@@ -158,26 +161,48 @@ class MultiShot(MotionOnly):
                                                         self.features[high])
         if mature.any():
             agent = np.flatnonzero(mature)
-            self._encode_stale(agent)
             pair_rows, pair_cols = np.nonzero(feasible[agent])
-            similarity[agent[pair_rows], pair_cols] = self.scorer.pair_doas(
-                self.encoded[high[pair_cols]], memory.agent[agent[pair_rows]],
-                *self._evidence(agent, high, pair_rows, pair_cols))
+            tracks, dets = agent[pair_rows], high[pair_cols]
+            to_ring = self._ring_distances(agent, tracks, dets) if self.evidence else None
+            self._encode_stale(agent)
+            similarity[tracks, pair_cols] = self.scorer.pair_doas(
+                self.encoded[dets], memory.agent[tracks], *self._evidence(tracks, to_ring))
         return similarity
 
-    def _evidence(self, agent: np.ndarray, high: np.ndarray, pair_rows: np.ndarray,
-                  pair_cols: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _ring_distances(self, agent: np.ndarray, tracks: np.ndarray, dets: np.ndarray
+                        ) -> np.ndarray:
+        """(P, T) squared distances of each pair's detection to its track's ring, most
+        recent first; the stale ``within`` rows of the ``agent`` tracks rewritten from the
+        same product (each track's ring read once)."""
+        memory = self.memory
+        queries, norms = self.features[dets], self.norms[dets]
+        if self.coherence:
+            stale_rows, stale_slots = np.nonzero(memory.stale[agent])
+            stale_tracks = agent[stale_rows]
+            tracks = np.concatenate([tracks, stale_tracks])
+            queries = np.concatenate([queries, memory.raw[stale_tracks, stale_slots]])
+            norms = np.concatenate([norms, memory.raw_norm[stale_tracks, stale_slots]])
+        order = np.argsort(tracks, kind="stable")
+        squared = np.empty((len(tracks), memory.raw.shape[1]), np.float32)
+        squared[order] = ring_squared(memory, tracks[order], queries[order], norms[order])
+        pairs = len(dets)
+        if self.coherence:
+            rewrite_ring_rows(memory, stale_tracks, stale_slots, squared[pairs:])
+            memory.stale[agent] = False
+        return np.take_along_axis(squared[:pairs], _recent_first(memory.newest[tracks[:pairs]],
+                                                                 squared.shape[1]), axis=1)
+
+    def _evidence(self, tracks: np.ndarray, to_ring: np.ndarray | None
+                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(P, T + 3) evidence and (P, T, 4) coherence elements of the pairs (None where
-        the head reads none), from the squared distances of each pair's detection to its
-        track's last T features, most recent first."""
-        if not self.evidence:
+        the head reads none), from the squared distances ``to_ring`` of each pair's
+        detection to its track's last T features, most recent first."""
+        if to_ring is None:
             return None, None
-        to_query = pair_ring_squared(self.memory, agent[pair_rows], self.features[high][pair_cols],
-                                     self.norms[high][pair_cols])
         if not self.coherence:
-            return evidence_from_squared(to_query), None
-        coherence = self.memory.coherence[agent[pair_rows]]
-        return evidence_from_squared(to_query), coherence_from_squared(to_query, coherence)
+            return evidence_from_squared(to_ring), None
+        coherence = self.memory.coherence[tracks]
+        return evidence_from_squared(to_ring), coherence_from_squared(to_ring, coherence)
 
     def _encode_stale(self, rows: np.ndarray) -> None:
         """F(a) and the history coherence of the tracks ``rows`` whose history changed
@@ -205,7 +230,7 @@ class MultiShot(MotionOnly):
             memory.raw[rows, slot] = self.features[dets]
             memory.raw_norm[rows, slot] = self.norms[dets]
             if self.coherence:
-                rewrite_ring_distances(memory, rows, slot)
+                memory.stale[rows, slot] = True
         memory.agent_fresh[rows] = False
 
     def born(self, dets: np.ndarray) -> None:
@@ -219,8 +244,10 @@ class MultiShot(MotionOnly):
             raw[:, 0] = self.features[dets]
             raw_norm[:, 0] = self.norms[dets]
         ring = self.memory_length if self.coherence else 0
+        stale = np.zeros((n, ring), bool)
+        stale[:, :1] = True  # the first feature's row
         new = AgentMemory(self.features[dets], history, raw, raw_norm,
-                          np.zeros((n, ring, ring), np.float32), np.zeros(n, np.int64),
+                          np.zeros((n, ring, ring), np.float32), stale, np.zeros(n, np.int64),
                           np.ones(n, np.int64),
                           np.zeros((n, self.scorer.hidden_size), np.float32),
                           np.zeros((n, self.memory_length if self.coherence else 0, 3),
@@ -238,35 +265,30 @@ def _recent_first(newest: np.ndarray, length: int) -> np.ndarray:
     return (newest[:, None] - np.arange(length)) % length
 
 
-def pair_ring_squared(memory: AgentMemory, tracks: np.ndarray, detections: np.ndarray,
-                      norms: np.ndarray) -> np.ndarray:
-    """(P, T) squared distances ||x||^2 + ||d||^2 - 2 x.d of each pair's (P, D) detection
-    to its track's ring, most recent first; ``tracks`` sorted (row-major pairs), so each
-    track's k feasible detections go through one batched (k, D) x (D, T) product."""
-    starts = np.flatnonzero(np.r_[True, tracks[1:] != tracks[:-1]])
-    counts = np.diff(np.r_[starts, len(tracks)])
-    group = np.repeat(np.arange(len(starts)), counts)  # each pair's track among those
-    place = np.arange(len(tracks)) - starts[group]  # and its place among that track's pairs
-    padded = np.zeros((len(starts), counts.max(), detections.shape[1]), np.float32)
-    padded[group, place] = detections
-    rings = memory.raw[tracks[starts]]  # (tracks with pairs, T, D)
-    dots = np.matmul(padded, rings.transpose(0, 2, 1))[group, place]
-    squared = memory.raw_norm[tracks] + norms[:, None] - 2 * dots
-    return np.take_along_axis(squared, _recent_first(memory.newest[tracks], dots.shape[1]),
-                              axis=1)
+def ring_squared(memory: AgentMemory, tracks: np.ndarray, queries: np.ndarray,
+                 norms: np.ndarray) -> np.ndarray:
+    """(Q, T) squared distances ||x||^2 + ||q||^2 - 2 x.q of each (Q, D) query to its
+    track's ring, in slot order; ``tracks`` sorted, so each track's k queries go through
+    one batched (k, D) x (D, T) product and each ring is read once."""
+    first = np.empty(len(tracks), bool)
+    first[:1] = True
+    np.not_equal(tracks[1:], tracks[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    group = np.cumsum(first) - 1  # each query's track among those
+    place = np.arange(len(tracks)) - starts[group]  # and its place among that track's
+    padded = np.zeros((len(starts), place.max() + 1, queries.shape[1]), np.float32)
+    padded[group, place] = queries
+    dots = np.matmul(padded, memory.raw[tracks[starts]].transpose(0, 2, 1))[group, place]
+    return memory.raw_norm[tracks] + norms[:, None] - 2 * dots
 
 
-def rewrite_ring_distances(memory: AgentMemory, rows: np.ndarray, slots: np.ndarray) -> None:
-    """``memory.within`` after ``slots`` of ``rows`` were written: one row and column per
-    track (a T x D product, not the ring's Gram)."""
-    each = np.arange(len(rows))
-    rings = memory.raw[rows]  # (M, T, D)
-    dots = np.matmul(rings, rings[each, slots][:, :, None])[..., 0]
-    norms = memory.raw_norm[rows]
-    squared = norms + norms[each, slots][:, None] - 2 * dots
-    squared[each, slots] = 0.0
-    memory.within[rows, slots] = squared
-    memory.within[rows, :, slots] = squared
+def rewrite_ring_rows(memory: AgentMemory, tracks: np.ndarray, slots: np.ndarray,
+                      squared: np.ndarray) -> None:
+    """``memory.within`` with the row and column of each (track, slot) set to its (T,)
+    ``squared`` distances to that track's ring (zero to itself)."""
+    squared[np.arange(len(slots)), slots] = 0.0
+    memory.within[tracks, slots] = squared
+    memory.within[tracks, :, slots] = squared
 
 
 def ring_coherence(memory: AgentMemory, rows: np.ndarray) -> np.ndarray:

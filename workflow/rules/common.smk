@@ -20,6 +20,9 @@ SYNTHETIC = pipeline.is_synthetic(config)
 USE_TUNED = pipeline.uses_tuned_settings(config)  # track jobs take tune's winners
 SYNTH_ROOT = pipeline.SYNTH_ROOT
 DETECTORS = config["synth"]["detectors"]
+# The embedding waits for every crop, and everything learnt waits for the embedding: the
+# jobs before it run first, the ones that can wait (e.g. motion tracking) fill in beside it.
+BEFORE_EMBEDDING_PRIORITY = 10
 PREVIEWS = expand("results/preview/{seq}.jpg",
                   seq=[ref.name for ref in UNIQUE_SEQUENCES[: config["preview"]["sequences"]]])
 

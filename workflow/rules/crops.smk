@@ -15,6 +15,7 @@ rule crops:
         frames=lambda w: UNIQUE_BY_BASE[w.seq].frame_range,  # the learning half, or all
         settings=settings_json(config, "crops"),
     threads: 1
+    priority: BEFORE_EMBEDDING_PRIORITY
     resources:
         mem_mb=2000,
         runtime=30,
@@ -38,6 +39,7 @@ rule identity_split:
         folders=[ref.split or "train" for ref in LEARNING_SEQUENCES],
         settings=settings_json(config, "split"),
     threads: 1
+    priority: BEFORE_EMBEDDING_PRIORITY
     resources:
         mem_mb=1000,
         runtime=10,

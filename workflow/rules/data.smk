@@ -14,6 +14,7 @@ if SYNTHETIC:
             job=lambda wildcards: pipeline.synth_job(config, wildcards.base),
             root=lambda wildcards, output: synth_root_of(output.seqinfo[0]),
         threads: 1
+        priority: BEFORE_EMBEDDING_PRIORITY
         resources:
             mem_mb=1500,
             runtime=30,

@@ -15,6 +15,7 @@ rule train_embedding:
         seed=config["seed"],
         device=config["device"],
     threads: 2
+    priority: BEFORE_EMBEDDING_PRIORITY
     resources:
         mem_mb=6000,
         runtime=360,
