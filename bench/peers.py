@@ -568,6 +568,31 @@ def run_peers(args: argparse.Namespace) -> None:
     write_atomic(Path(args.out) / "results" / "speed.json", json.dumps(speed, indent=2) + "\n")
 
 
+def update_speed(name: str, det: np.ndarray, frame_rate: float = 30.0, repeats: int = 3
+                 ) -> float:
+    """Frames/s of one peer's ``update`` alone on ``det`` rows (frame, x, y, w, h, score),
+    frames 1..max: bench/tracker.py's association benchmark times msdoas's variants on the
+    same rows. The best of ``repeats`` runs after a warm-up run; the library's input objects
+    are built before the clock starts."""
+    peer = PEERS[name]
+    if peer.image or peer.embeddings:
+        raise SystemExit(f"{name}: only peers that need neither the image nor features are "
+                         "timed on synthetic detections")
+    frames = int(det[:, 0].max())
+    boxes = np.column_stack([det[:, 1:3], det[:, 1:3] + det[:, 3:5]])
+    rows = [np.flatnonzero(det[:, 0] == frame) for frame in range(1, frames + 1)]
+    best = float("inf")
+    for run in range(repeats + 1):
+        adapter = ADAPTERS[peer.library](peer, frame_rate)
+        prepared = [adapter.prepare(boxes[r], det[r, 5], None) for r in rows]
+        started = time.perf_counter()
+        for frame in prepared:
+            adapter.update(frame, None)
+        if run:  # the first run warms up
+            best = min(best, time.perf_counter() - started)
+    return frames / best
+
+
 # --------------------------------------------------------------------------- project role: scoring
 
 LOG_LINE = re.compile(r": (\d+) frames, .*association (\d+(?:\.\d+)?) frames/s")
@@ -848,7 +873,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--score-only", action="store_true",
                         help="score the results already under --out, run no peer")
     parser.add_argument("--run-peers", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--update-speed", type=Path, help=argparse.SUPPRESS)  # tracker.py
     args = parser.parse_args(argv)
+    if args.update_speed is not None:  # peers role: time --peers on one .npy of det rows
+        return args
     if args.root is not None:
         if args.sequence_dirs is not None or args.frame_ranges is not None:
             parser.error("--root chooses the sequences and frames: give it without "
@@ -874,6 +902,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     args = parse_args(argv)
+    if args.update_speed is not None:
+        limit_threads(args.threads)
+        det = np.load(args.update_speed)
+        print(json.dumps({name: update_speed(name, det) for name in args.peers}))
+        return 0
     if args.run_peers:
         run_peers(args)
         return 0

@@ -1,13 +1,16 @@
 """Tracker association speed, and end to end with detection embedding, measured in one run.
 
     python bench/tracker.py [--people 25 105] [--frames 400] [--threads 2] [--out FILE.json]
+                            [--peers-venv DIR]
 
 Association: a synthetic scene of ``--people`` walkers (each a detection per frame, with
 jitter and a few misses: 25 people give about 24 detections a frame, as the synthetic
 default; 105 about 100, as dense as MOT20) and random unit 1000-d features drawn per
 identity; the default-size MS-DoAS head (random weights: speed does not depend on them).
 Frames/s of ``Tracker.update`` (everything but embedding) for each variant, with each
-variant's track-job settings (``tracker.variant_settings`` included).
+variant's track-job settings (``tracker.variant_settings`` included). In the same run, on the
+same detections, roboflow ByteTrack's ``update`` (motion only) where the peers' venv exists
+(``--peers-venv``, made by ``bench/peers.py``): its frames/s and each variant's ratio to it.
 
 End to end: the detections of the first ``--frames`` frames of a 640x480 synthetic sequence
 rendered here, cut from the decoded frames, embedded with the default-size net, then tracked.
@@ -29,6 +32,7 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # after the thread variables (pyproject.toml: per-file-ignores)
 import json
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -49,6 +53,9 @@ from msdoas.tracking.settings import TrackerSettings
 from msdoas.tracking.tracker import Tracker
 from msdoas.tracking.run import track_detections
 from msdoas.tracking.variants import MULTI_SHOT, VARIANTS
+
+REPO = Path(__file__).resolve().parents[1]
+PEER = "bytetrack"  # roboflow ByteTrack (bench/peers.py's name)
 
 
 def synthetic_detections(people: int, frames: int, seed: int = 0
@@ -87,6 +94,24 @@ def association_fps(variant: str, det: pd.DataFrame, features: np.ndarray, frame
         track_detections(tracker, det, None if variant == "motion" else features, frames)
         best = min(best, time.perf_counter() - start)
     return frames / best
+
+
+def peer_fps(venv: Path, det: pd.DataFrame, threads: int) -> dict[str, float]:
+    """roboflow ByteTrack's frames/s on ``det``, timed in the peers' venv (bench/peers.py's
+    ``update_speed``); {} without that venv."""
+    python = venv / "bin" / "python"
+    if not python.exists():
+        print(f"no peers venv at {venv} (python bench/peers.py makes it): ByteTrack not timed",
+              file=sys.stderr)
+        return {}
+    with tempfile.TemporaryDirectory() as folder:
+        rows = Path(folder) / "det.npy"
+        np.save(rows, det[["frame", "x", "y", "w", "h", "score"]].to_numpy(np.float64))
+        done = subprocess.run([str(python), str(Path(__file__).with_name("peers.py")),
+                               "--update-speed", str(rows), "--peers", PEER,
+                               "--threads", str(threads)],
+                              capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def end_to_end_fps(frames: int, seed: int, settings: TrackerSettings, head: MSDoASHead,
@@ -130,6 +155,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads (the tracking rule runs with 1)")
     parser.add_argument("--out", help="also write the figures as JSON here")
+    parser.add_argument("--peers-venv", type=Path, default=REPO / ".venv-peers",
+                        help="the venv of bench/peers.py, for roboflow ByteTrack's update")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -144,9 +171,14 @@ def main() -> None:
         det, features = synthetic_detections(people, args.frames)
         fps = {variant: association_fps(variant, det, features, args.frames, head,
                                         settings[variant]) for variant in VARIANTS}
+        peer = peer_fps(args.peers_venv, det, args.threads)
+        fps.update({f"roboflow-{name}": value for name, value in peer.items()})
+        ratios = {f"{variant}/{key}": fps[variant] / fps[key]
+                  for key in [*(f"roboflow-{name}" for name in peer), "ssdoas"]
+                  for variant in VARIANTS if variant != key.removeprefix("roboflow-")}
         report["association"].append({"people": people,
                                       "detections_per_frame": len(det) / args.frames,
-                                      "fps": fps})
+                                      "fps": fps, "ratios": ratios})
     report["end_to_end"] = end_to_end_fps(args.e2e_frames, 5, settings[MULTI_SHOT], head,
                                           InferenceSettings.from_config(
                                               stage_settings(config, "embed")))

@@ -122,6 +122,11 @@ def cmd_train_head(args: argparse.Namespace) -> None:
              seed, _progress(args))
 
 
+def cmd_head_weights(args: argparse.Namespace) -> None:
+    from msdoas.tracking.head_inference import export_head_weights
+    export_head_weights(args.model, args.out)
+
+
 def cmd_evaluate(args: argparse.Namespace) -> None:
     from msdoas.evaluation import SINGLE_SHOT, evaluate_head, evaluate_single_shot
     if args.model == SINGLE_SHOT:
@@ -352,6 +357,8 @@ def _learning_commands() -> list[Command]:
         Command("train-head", "train one MS-DoAS head on a TR set", cmd_train_head, (
             _path("--train"), _path("--val"), _paths("--features"), _path("--out-model"),
             _path("--out-history"), SETTINGS, CONFIG, HEAD_SEED, QUIET, THREADS)),
+        Command("head-weights", "a head's weights as NumPy arrays, for the tracker",
+                cmd_head_weights, (_path("--model"), _path("--out"))),
         Command("evaluate", "ROC tables of a head (or ssdoas) on test sets", cmd_evaluate, (
             (("--model",), {"required": True, "help": "a head .pt file, or 'ssdoas'"}),
             _paths("--tracklets", "test sets, each scored once"), _paths("--features"),

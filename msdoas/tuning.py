@@ -164,8 +164,8 @@ def _head_of(variant: str, head_file: Path | None):
         return None
     if head_file is None:
         raise MsdoasError(f"the {variant} variant needs --head (an MS-DoAS head file)")
-    from msdoas.head.model import load_head
-    return load_head(head_file)
+    from msdoas.tracking.run import load_tracking_head
+    return load_tracking_head(Path(head_file))
 
 
 def tune_tracker(sequence_dirs: list[Path], variant: str, settings: TuneSettings, out: Path,

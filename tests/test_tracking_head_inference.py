@@ -147,3 +147,80 @@ def test_a_head_without_lstm_scores_its_distance_branches_alone():
         want = np.array([[float(head.doas(dets[n:n + 1], histories[a:a + 1])[0])
                           for n in range(4)] for a in range(3)])
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("contrast", ["distance_sets", "interaction", "concat"])
+def test_the_weights_file_gives_the_heads_doas(tmp_path, contrast):
+    """``results/heads/<head>.npz`` (rule head_weights) holds what HeadInference reads: a
+    tracker built from the file scores every pair as one built from the module."""
+    from msdoas.tracking.head_inference import (head_weights, load_head_weights,
+                                                save_head_weights)
+    torch.manual_seed(11)
+    head = MSDoASHead(HeadArch(feature_dim=D, hidden=8, contrast=contrast, memory=T,
+                               evidence_hidden=8, coherence_hidden=6)).eval()
+    save_head_weights(tmp_path / "h.npz", head_weights(head))
+    loaded = load_head_weights(tmp_path / "h.npz")
+    assert loaded.arch == head.arch
+    from_file, from_module = HeadInference(loaded), HeadInference(head)
+    rng = np.random.default_rng(2)
+    dets = rng.normal(size=(4, D)).astype(np.float32) / 4
+    histories = rng.normal(size=(3, T, D)).astype(np.float32) / 4
+    got, want = ([fast.encode(fast.history_entries(
+        fast.project(histories.reshape(-1, D)).reshape(3, T, -1))), fast.project(dets)]
+        for fast in (from_file, from_module))
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)
+    found = rng.random((3, 4, head.arch.evidence_width)).astype(np.float32)
+    elements = rng.random((3, 4, T, 4)).astype(np.float32)
+    extra = {"distance_sets": (found, elements), "interaction": (), "concat": ()}[contrast]
+    np.testing.assert_array_equal(from_file.doas_matrix(got[1], got[0], *extra),
+                                  from_module.doas_matrix(want[1], want[0], *extra))
+
+
+def test_a_head_without_an_lstm_tracks_without_importing_torch(tmp_path):
+    """The point of the weights file: the default head's track jobs skip torch's import
+    (over a second per job)."""
+    import subprocess
+    import sys
+
+    from msdoas.tracking.head_inference import head_weights, save_head_weights
+    torch.manual_seed(12)
+    head = MSDoASHead(HeadArch(feature_dim=D, contrast="distance_sets", memory=3,
+                               evidence_hidden=4, coherence_hidden=4)).eval()
+    save_head_weights(tmp_path / "h.npz", head_weights(head))
+    script = f"""
+import sys
+import numpy as np
+from pathlib import Path
+from msdoas.tracking.run import load_tracking_head
+from msdoas.tracking.settings import TrackerSettings
+from msdoas.tracking.tracker import Tracker
+tracker = Tracker(TrackerSettings(min_hits=1, memory=3), "msdoas",
+                  load_tracking_head(Path({str(tmp_path / "h.npz")!r})))
+rng = np.random.default_rng(0)
+boxes = np.array([[10.0, 10, 20, 50], [100.0, 10, 20, 50]])
+for frame in range(6):
+    out = tracker.update(boxes + frame, np.full(2, 0.9), rng.normal(size=(2, {D})))
+assert len(out) == 2, out
+assert "torch" not in sys.modules, "torch was imported"
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_a_bad_weights_file_names_the_file_and_the_fix(tmp_path):
+    from msdoas.errors import MsdoasError
+    from msdoas.tracking.head_inference import (head_weights, load_head_weights,
+                                                save_head_weights)
+    head = MSDoASHead(HeadArch(feature_dim=D, contrast="distance_sets", memory=T)).eval()
+    good = tmp_path / "TR5.npz"
+    save_head_weights(good, head_weights(head))
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(good.read_bytes()[:200])
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, weights=np.zeros(3))
+    for path, says in ((tmp_path / "missing.npz", "not found"),
+                       (truncated, "unreadable"), (foreign, "unreadable")):
+        with pytest.raises(MsdoasError, match="rebuild it: snakemake") as error:
+            load_head_weights(path)
+        assert str(path) in str(error.value) and says in str(error.value)

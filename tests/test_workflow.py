@@ -52,10 +52,15 @@ def test_the_tracklet_and_head_stages_plan_one_job_per_set_and_model(default_pla
     counts, config = default_plan
     assert counts["tracklets"] == 15 and counts["tracklet_summary"] == 1  # TR, VAL, TS x 5
     references = reference_heads(config)
-    assert counts["train_head"] == 5 and counts["train_reference_head"] == len(references) == 5
-    # one evaluation job per model (5 heads, 5 reference heads) on all five test sets
-    assert counts["evaluate_head"] == 10 and counts["evaluate_single_shot"] == 1
+    evaluation = config["evaluation"]  # concat, distances, and lstm / paper per set
+    assert len(references) == 2 + len(evaluation["lstm_train_sets"]) + len(
+        evaluation["paper_train_sets"])
+    assert counts["train_head"] == 5 and counts["train_reference_head"] == len(references)
+    # one evaluation job per model (5 heads and the reference heads) on all five test sets
+    assert counts["evaluate_head"] == 5 + len(references)
+    assert counts["evaluate_single_shot"] == 1
     assert counts["tables"] == counts["roc_figures"] == 1
+    assert counts["head_weights"] == 1  # the tracking head's, for torch-free track jobs
 
 
 def test_the_tracking_stages_plan_one_job_per_tracked_copy_and_variant(default_plan):
@@ -145,7 +150,7 @@ def test_invalid_config_fails_before_any_job(tmp_path):
 TRACKING_JOBS = {"mot_comparison": 1, "trackeval_export": 1, "tracking_overlay": 1,
                  "benchmark_table": 1, "all": 1}
 HEAD_JOBS = {"train_head": 5, "train_reference_head": 4, "evaluate_head": 9, "tables": 1,
-             "roc_figures": 1}
+             "roc_figures": 1, "head_weights": 1}  # the tracking head's NumPy weights
 TRACKLET_JOBS = {"tracklets": 15, "tracklet_summary": 1}
 #: the msdoas variant's track jobs and what reads them: its offline variant (config.yaml's
 #: interpolation.variants) and both metric tables
@@ -235,10 +240,10 @@ def test_a_changed_setting_reruns_only_what_depends_on_it(small_run):
         **one_head, "train_reference_head": 2, "evaluate_head": 3}
     # TR5's epochs are not the literal head's (it trains on TR5 for ablation_epochs).
     assert dry_run_with("head", "per_set", {"TR5": {"epochs": 2}}) == {
-        **one_head, **MSDOAS_JOBS, **tracking}
+        **one_head, "head_weights": 1, **MSDOAS_JOBS, **tracking}
     assert dry_run_with("head", "per_set", {"TR5": {"lr": 0.1}}) == {
-        **one_head, "train_reference_head": 1, "evaluate_head": 2, **MSDOAS_JOBS,
-        **tracking}
+        **one_head, "head_weights": 1, "train_reference_head": 1, "evaluate_head": 2,
+        **MSDOAS_JOBS, **tracking}
     assert dry_run_with("evaluation", "ablation_epochs", 2) == {
         "train_reference_head": 1, "evaluate_head": 1, **after_tables}
     # A tracker setting reruns only tracking and its metrics; a variant's own setting

@@ -35,52 +35,17 @@ hidden state is F(a). The contrast layers:
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 from torch import nn
 
-from msdoas.doas import ORDERED_EVIDENCE
+from msdoas.head.arch import CONTRASTS, LSTM_FREE, HeadArch  # noqa: F401 (re-exported)
 from msdoas.head.inputs import COHERENCE_FEATURES, head_inputs
 from msdoas.modelio import load_module, save_checkpoint
 
 HEAD_FORMAT = "msdoas-head/1"
-CONTRASTS = ("distance_sets", "coherence", "evidence", "interaction", "concat", "distances")
-#: the contrasts without an LSTM: their DoAS reads only distances of the history
-LSTM_FREE = ("distances", "distance_sets")
-
-
-@dataclass(frozen=True)
-class HeadArch:
-    feature_dim: int = 1000
-    hidden: int = 128
-    contrast: str = "interaction"
-    contrast_hidden: int = 64
-    memory: int = 15  # T, the history length (the evidence has T + 3 entries)
-    evidence_hidden: int = 32
-    coherence_hidden: int = 32
-
-    @property
-    def uses_lstm(self) -> bool:
-        return self.contrast not in LSTM_FREE
-
-    @property
-    def uses_evidence(self) -> bool:
-        return self.contrast in ("coherence", "evidence", "distances", "distance_sets")
-
-    @property
-    def uses_interaction(self) -> bool:
-        """The interaction layer over (W F(d), F(a)): every LSTM head but the literal one."""
-        return self.contrast in ("coherence", "evidence", "interaction")
-
-    @property
-    def uses_coherence(self) -> bool:
-        return self.contrast in ("coherence", "distance_sets")
-
-    @property
-    def evidence_width(self) -> int:
-        return self.memory + min(ORDERED_EVIDENCE, self.memory)
 
 
 class MSDoASHead(nn.Module):

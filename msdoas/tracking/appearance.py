@@ -315,6 +315,8 @@ def make_appearance(variant: str, head=None, memory: int = 15, bf16: str | bool 
         return strategy()
     if head is None:
         raise ValueError("the msdoas variant needs a trained MS-DoAS head")
+    if not head.arch.uses_lstm:  # NumPy only: no torch, nothing to run in bf16
+        return strategy(head, memory, False)
     import torch
 
     from msdoas.modelio import fast_float_mode, use_bf16

@@ -1,13 +1,42 @@
 """The MS-DoAS head at tracking time: its weights split and laid out once, each frame's
 maths on NumPy arrays in a handful of calls (the training module is
-:mod:`msdoas.head.training`)."""
+:mod:`msdoas.head.training`). A head without an LSTM needs no torch here: its weights
+file (``results/heads/<head>.npz``, :func:`save_head_weights`) is NumPy arrays, so a track
+job does not pay torch's import."""
 
 from __future__ import annotations
 
-import numpy as np
-import torch
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from msdoas.head.model import MSDoASHead
+import numpy as np
+
+from msdoas.atomic import atomic_path
+from msdoas.errors import MsdoasError
+from msdoas.head.arch import HeadArch
+
+if TYPE_CHECKING:
+    import torch
+
+    from msdoas.head.model import MSDoASHead
+
+WEIGHTS_FORMAT = "msdoas-head-weights/1"
+
+
+@dataclass(frozen=True)
+class HeadWeights:
+    """A head's architecture and its weights split for :class:`HeadInference` (NumPy)."""
+
+    arch: HeadArch
+    arrays: dict[str, np.ndarray]
+
+    def layers(self, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The (weight^T, bias) of the ReLU MLP ``name`` (evidence, coherence)."""
+        count = sum(key.startswith(f"{name}.") for key in self.arrays) // 2
+        return [(self.arrays[f"{name}.{k}.weight"], self.arrays[f"{name}.{k}.bias"])
+                for k in range(count)]
 
 
 class HeadInference:
@@ -23,30 +52,35 @@ class HeadInference:
     fp32. A head without an LSTM keeps no projections: its DoAS is its distance branches'.
     """
 
-    def __init__(self, head: MSDoASHead, bf16: bool = False) -> None:
-        self.arch, self.bf16 = head.arch, bf16
-        self.interaction = head.arch.uses_interaction
+    def __init__(self, head: "MSDoASHead | HeadWeights", bf16: bool = False) -> None:
+        weights = head if isinstance(head, HeadWeights) else head_weights(head)
+        self.arch, self.bf16 = weights.arch, bf16
+        self.interaction = self.arch.uses_interaction
         self.lstm_weights, self.hidden_size = None, 0
-        with torch.no_grad():
-            if self.arch.uses_lstm:
-                self._split_lstm_and_contrast(head)
-            if self.arch.uses_evidence:  # the evidence branch's layers, its logits added
-                self.evidence_layers = _relu_layers(head.evidence_fc)
-            if self.arch.uses_coherence:
-                self.coherence_layers = _relu_layers(head.coherence_element, head.coherence_fc)
+        if self.arch.uses_lstm:
+            self._lstm_and_contrast(weights.arrays)
+        if self.arch.uses_evidence:  # the evidence branch's layers, its logits added
+            self.evidence_layers = weights.layers("evidence")
+        if self.arch.uses_coherence:
+            self.coherence_layers = weights.layers("coherence")
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
-    def _split_lstm_and_contrast(self, head: MSDoASHead) -> None:
-        """The LSTM's weights and the contrast layer split by its input blocks."""
+    def _lstm_and_contrast(self, arrays: dict[str, np.ndarray]) -> None:
+        """The LSTM's weights (torch, for ``torch.lstm``) and the contrast layer's blocks."""
+        import torch
         lstm_dtype = torch.bfloat16 if self.bf16 else torch.float32
-        self.lstm_weights = [w.detach().to(lstm_dtype).contiguous()
-                             for w in head.lstm._flat_weights]
-        self.hidden_size = head.lstm.hidden_size
+        count = sum(key.startswith("lstm.") for key in arrays)
+        self.lstm_weights = [torch.from_numpy(arrays[f"lstm.{k}"]).to(lstm_dtype).contiguous()
+                             for k in range(count)]
+        self.hidden_size = self.arch.hidden
         if self.interaction:
-            (self.project_weight, self.project_bias, self.wp, self.wa, self.first_bias,
-             self.w_pair, self.w_out, self.b_out) = _split_interaction(head)
+            self.project_weight = torch.from_numpy(arrays["project_weight"])
+            self.project_bias = torch.from_numpy(arrays["project_bias"])
+            (self.wp, self.wa, self.first_bias, self.w_pair, self.w_out) = (
+                arrays[k] for k in ("wp", "wa", "first_bias", "w_pair", "w_out"))
         else:
-            self.wp, self.wa, self.b_out = _split_concat(head)
+            self.wp, self.wa = arrays["wp"], arrays["wa"]
+        self.b_out = float(arrays["b_out"])
 
     def project(self, features: np.ndarray) -> np.ndarray:
         """(N, D) detection features -> (N, H) projections p = W F(d), fp32 (concat: F(d);
@@ -55,6 +89,7 @@ class HeadInference:
             return np.zeros((len(features), 0), np.float32)
         if not self.interaction:
             return features
+        import torch
         with torch.inference_mode():
             return torch.addmm(self.project_bias, torch.from_numpy(features),
                                self.project_weight).numpy()
@@ -64,6 +99,7 @@ class HeadInference:
         (bf16 bit patterns as int16, or fp32)."""
         if not self.bf16 or self.lstm_weights is None:
             return projected
+        import torch
         with torch.inference_mode():
             return torch.from_numpy(projected).to(torch.bfloat16).view(torch.int16).numpy()
 
@@ -73,6 +109,7 @@ class HeadInference:
         count = len(histories)
         if self.lstm_weights is None:
             return np.zeros((count, 0), np.float32)
+        import torch
         padded = -(-count // 8) * 8
         if padded != count:
             histories = np.concatenate(
@@ -130,30 +167,83 @@ class HeadInference:
         return self.pair_doas(p[cols], agents[rows], *flat).reshape(len(agents), len(p))
 
 
-def _split_interaction(head: MSDoASHead) -> tuple:
+def head_weights(head: "MSDoASHead") -> HeadWeights:
+    """A trained head's weights as :class:`HeadInference` reads them, NumPy only."""
+    arrays: dict[str, np.ndarray] = {}
+    if head.arch.uses_lstm:
+        arrays.update({f"lstm.{k}": _array(w) for k, w in enumerate(head.lstm._flat_weights)})
+        arrays.update(_split_interaction(head) if head.arch.uses_interaction
+                      else _split_concat(head))
+    if head.arch.uses_evidence:
+        arrays.update(_relu_layers("evidence", head.evidence_fc))
+    if head.arch.uses_coherence:
+        arrays.update(_relu_layers("coherence", head.coherence_element, head.coherence_fc))
+    return HeadWeights(head.arch, arrays)
+
+
+def export_head_weights(model: Path, out: Path) -> None:
+    """Stage entry: a head model file (.pt) -> its weights file (.npz) for the tracker."""
+    from msdoas.head.model import load_head
+    save_head_weights(out, head_weights(load_head(model)))
+
+
+def save_head_weights(path: str | Path, weights: HeadWeights) -> None:
+    """``weights`` as one .npz (written atomically), its architecture as JSON inside."""
+    meta = json.dumps({"format": WEIGHTS_FORMAT, "arch": asdict(weights.arch)})
+    with atomic_path(path) as tmp, open(tmp, "wb") as out:
+        np.savez(out, __meta__=np.array(meta), **weights.arrays)
+
+
+def load_head_weights(path: str | Path) -> HeadWeights:
+    """A weights file of :func:`save_head_weights`; an error naming the file and the fix
+    for anything else."""
+    fix = f"rebuild it: snakemake --cores 1 --forcerun {path}"
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta: dict[str, Any] = json.loads(str(data["__meta__"]))
+            if meta.get("format") != WEIGHTS_FORMAT:
+                raise MsdoasError(f"{path}: not an MS-DoAS head weights file "
+                                  f"({meta.get('format')!r}); {fix}")
+            arrays = {key: data[key] for key in data.files if key != "__meta__"}
+            return HeadWeights(HeadArch(**meta["arch"]), arrays)
+    except MsdoasError:
+        raise
+    except FileNotFoundError:
+        raise MsdoasError(f"{path}: head weights file not found; {fix}") from None
+    except Exception as error:  # a truncated or foreign file: zip, JSON or key errors
+        raise MsdoasError(f"{path}: unreadable head weights file ({error}); {fix}") from None
+
+
+def _array(tensor: "torch.Tensor") -> np.ndarray:
+    return tensor.detach().float().contiguous().numpy().copy()
+
+
+def _split_interaction(head: "MSDoASHead") -> dict[str, np.ndarray]:
     """The interaction layer's weights by input block: the projection W (transposed) and
     its bias, the first FC's blocks for p and F(a), its bias, its pair blocks [|p - a|,
     p * a] stacked (2H, C), and the logit difference's weights and bias."""
     first, last = head.fc[0], head.fc[2]
-    wp, wa, wd, wm = (w.T.contiguous().numpy()
-                      for w in first.weight.detach().split(head.arch.hidden, dim=1))
-    return (head.project.weight.detach().T.contiguous(), head.project.bias.detach().clone(),
-            wp, wa, first.bias.detach().numpy().copy(), np.concatenate([wd, wm]),
-            (last.weight[1] - last.weight[0]).detach().numpy().copy(),
-            float(last.bias[1] - last.bias[0]))
+    wp, wa, wd, wm = (_array(w.T) for w in first.weight.split(head.arch.hidden, dim=1))
+    return {"project_weight": _array(head.project.weight.T),
+            "project_bias": _array(head.project.bias), "wp": wp, "wa": wa,
+            "first_bias": _array(first.bias), "w_pair": np.concatenate([wd, wm]),
+            "w_out": _array(last.weight[1] - last.weight[0]),
+            "b_out": _array(last.bias[1] - last.bias[0])}
 
 
-def _split_concat(head: MSDoASHead) -> tuple[np.ndarray, np.ndarray, float]:
+def _split_concat(head: "MSDoASHead") -> dict[str, np.ndarray]:
     """The literal layer's Z1 - Z0 = w_p . F(d) + w_a . F(a) + b (additively separable)."""
-    w = (head.fc.weight[1] - head.fc.weight[0]).detach().numpy()
+    w = _array(head.fc.weight[1] - head.fc.weight[0])
     d = head.arch.feature_dim
-    return w[:d].copy(), w[d:].copy(), float(head.fc.bias[1] - head.fc.bias[0])
+    return {"wp": w[:d].copy(), "wa": w[d:].copy(),
+            "b_out": _array(head.fc.bias[1] - head.fc.bias[0])}
 
 
-def _relu_layers(*stacks: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The (weight^T, bias) of every Linear in these Sequentials, as NumPy arrays."""
-    return [(layer.weight.detach().T.contiguous().numpy(), layer.bias.detach().numpy().copy())
-            for stack in stacks for layer in stack if isinstance(layer, torch.nn.Linear)]
+def _relu_layers(name: str, *stacks) -> dict[str, np.ndarray]:
+    """The (weight^T, bias) of every Linear in these Sequentials, as ``name.k.*`` arrays."""
+    linear = [layer for stack in stacks for layer in stack if hasattr(layer, "weight")]
+    return {f"{name}.{k}.{part}": _array(layer.weight.T if part == "weight" else layer.bias)
+            for k, layer in enumerate(linear) for part in ("weight", "bias")}
 
 
 def _logit_difference(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray

@@ -100,6 +100,25 @@ def _kept_features(seq: Sequence, det: pd.DataFrame, keep: np.ndarray,
                  compiled=use_compile(embed_here.compile, device, len(pixels), model.arch))
 
 
+def load_tracking_head(path: Path, threads: int = 1):
+    """A head's weights file (.npz, :func:`~msdoas.tracking.head_inference.save_head_weights`:
+    no torch unless the head has an LSTM) or its model file (.pt, loaded with torch)."""
+    if path.suffix == ".npz":
+        from msdoas.tracking.head_inference import load_head_weights
+        weights = load_head_weights(path)
+        if weights.arch.uses_lstm:
+            _torch_threads(threads)
+        return weights
+    _torch_threads(threads)
+    from msdoas.head.model import load_head
+    return load_head(path)
+
+
+def _torch_threads(threads: int) -> None:
+    import torch
+    torch.set_num_threads(max(1, threads))
+
+
 def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: TrackerSettings,
                    features_file: Path | None = None, head: Path | None = None,
                    embed_here: EmbedHere | None = None, threads: int = 1,
@@ -120,11 +139,7 @@ def track_sequence(sequence_dir: Path, out: Path, variant: str, settings: Tracke
     if needs.head:
         if head is None:
             raise MsdoasError(f"the {variant} tracker needs --head (an MS-DoAS head file)")
-        import torch
-
-        from msdoas.head.model import load_head
-        torch.set_num_threads(max(1, threads))
-        model = load_head(head)
+        model = load_tracking_head(Path(head), threads)
     embedded = time.perf_counter()
     tracker = Tracker(settings, variant, model, (seq.info.im_width, seq.info.im_height))
     results = track_detections(tracker, det, features, last, progress=progress,

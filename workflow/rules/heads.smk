@@ -67,6 +67,27 @@ rule train_reference_head:
         " --out-model {output.model:q} --out-history {output.history:q} 2> {log:q}"
 
 
+rule head_weights:
+    """A head's weights as NumPy arrays (the tracker's layout): a track job of a head without
+    an LSTM then runs without importing torch."""
+    input:
+        "results/heads/TR{i}.pt",
+    output:
+        "results/heads/TR{i}.npz",
+    params:
+        code=code_version("head-weights"),
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=5,
+    benchmark:
+        "results/benchmarks/head_weights/TR{i}.tsv"
+    log:
+        "results/logs/heads/TR{i}_weights.log",
+    shell:
+        "python -m msdoas head-weights --model {input:q} --out {output:q} 2> {log:q}"
+
+
 # The seed spread (not part of all): `snakemake --cores 2 seed_spread` trains TR4 and TR5
 # once per evaluation.spread_seeds, each a head.seed run, and scores each on TS4 and TS5.
 SPREAD_SEEDS = config["evaluation"]["spread_seeds"]

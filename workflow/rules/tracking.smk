@@ -23,7 +23,7 @@ INTERPOLATED = [f"{v}{INTERPOLATED_SUFFIX}"
 SWAPS = settings_swaps(VARIANTS)  # ssdoas@msdoas: ssdoas with msdoas's settings
 REPORTED_VARIANTS = VARIANTS + SWAPS + INTERPOLATED  # scored, exported and submitted
 REPORTED_PATTERN = "|".join(re.escape(v) for v in REPORTED_VARIANTS)  # their {variant}
-TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.pt"
+TRACKING_HEAD = f"results/heads/{config['tracker']['head']}.npz"  # rule head_weights
 OVERLAY_DETECTOR = preferred_detector(r.detector for r in TRACKED.values()) if TRACKED else None
 OVERLAY_SEQUENCE = next((n for n, r in TRACKED.items() if r.detector == OVERLAY_DETECTOR), None)
 
