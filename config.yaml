@@ -98,10 +98,12 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
                          # (a seed there makes another run of that head alone)
 
 evaluation:
-  ablation_train_set: TR5   # the literal concat head is trained on this set
+  ablation_train_set: null  # the literal concat head is trained on this set (e.g. TR5;
+                            # null: not trained, it stays at chance)
   ablation_epochs: 2        # ... for this many epochs (in place of head.epochs)
   baseline_train_set: TR4   # the distance-set baseline (MLP on sorted distances) on this set
-  lstm_train_sets: [TR4]    # the default head plus the LSTM and interaction branches
+  lstm_train_sets: []       # the default head plus the LSTM and interaction branches, the
+                            # ablation that took them out (e.g. [TR4, TR5])
   paper_train_sets: [TR4]   # the paper's architecture (LSTM + interaction contrast), trained
                             # as the paper trains it (Adagrad, lr 0.05, weight decay 5e-4)
   spread_seeds: [1, 2, 3]   # head.seed runs of `snakemake --cores 2 seed_spread` (not in all):

@@ -111,7 +111,8 @@ def reference_heads(config: dict[str, Any]) -> list[str]:
     """The reference heads ``all`` trains, as model names (``concat-TR5``, ...): each of
     :data:`REFERENCE_HEADS` on its ``evaluation`` training sets."""
     evaluation = config["evaluation"]
-    sets = {"concat": [evaluation["ablation_train_set"]],
+    concat = evaluation["ablation_train_set"]
+    sets = {"concat": [] if concat is None else [concat],
             "distances": [evaluation["baseline_train_set"]],
             "lstm": evaluation["lstm_train_sets"], "paper": evaluation["paper_train_sets"]}
     return [f"{name}-{train_set}" for name in REFERENCE_HEADS for train_set in sets[name]]

@@ -215,6 +215,18 @@ def test_the_paper_and_lstm_reference_heads_change_only_their_own_keys(config):
     assert "paper-TR4" in names and len(names) == len(set(names))
 
 
+def test_the_ablation_heads_are_trained_only_where_asked(config):
+    """The literal concat head and the default-plus-LSTM head are ablations with a known
+    answer: ``all`` trains them only when the config names their sets."""
+    edited = copy.deepcopy(config)
+    edited["evaluation"].update(ablation_train_set=None, lstm_train_sets=[],
+                                baseline_train_set="TR4", paper_train_sets=["TR4"])
+    assert reference_heads(edited) == ["distances-TR4", "paper-TR4"]
+    edited["evaluation"].update(ablation_train_set="TR5", lstm_train_sets=["TR4", "TR5"])
+    assert reference_heads(edited) == ["concat-TR5", "distances-TR4", "lstm-TR4", "lstm-TR5",
+                                       "paper-TR4"]
+
+
 def test_unknown_stage_and_strict_settings(config):
     with pytest.raises(KeyError, match="no settings for stage 'nonsense'"):
         stage_settings(config, "nonsense")

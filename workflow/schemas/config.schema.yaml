@@ -237,7 +237,7 @@ properties:
     additionalProperties: false
     required: [ablation_train_set, ablation_epochs, baseline_train_set, lstm_train_sets, paper_train_sets, spread_seeds]
     properties:
-      ablation_train_set: {description: Training set of the literal concat head., enum: [TR1, TR2, TR3, TR4, TR5]}
+      ablation_train_set: {description: "Training set of the literal concat head, or null: none trained.", enum: [TR1, TR2, TR3, TR4, TR5, null]}
       ablation_epochs: {description: "Epochs of the literal concat head (in place of head.epochs): its separable layer stays at chance however long it trains.", type: integer, minimum: 1, maximum: 1000}
       baseline_train_set: {description: "Training set of the distance-set baseline (an MLP on the sorted single-shot distances of x0 to x1..xT, no LSTM).", enum: [TR1, TR2, TR3, TR4, TR5]}
       lstm_train_sets: {description: "Training sets of the default head plus the LSTM and interaction branches (the ablation that decides whether the default keeps an LSTM).", type: array, items: {enum: [TR1, TR2, TR3, TR4, TR5]}, uniqueItems: true}
