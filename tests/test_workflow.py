@@ -52,9 +52,9 @@ def test_the_tracklet_and_head_stages_plan_one_job_per_set_and_model(default_pla
     counts, config = default_plan
     assert counts["tracklets"] == 15 and counts["tracklet_summary"] == 1  # TR, VAL, TS x 5
     references = reference_heads(config)
-    evaluation = config["evaluation"]  # concat, distances, and lstm / paper per set
-    assert len(references) == 2 + len(evaluation["lstm_train_sets"]) + len(
-        evaluation["paper_train_sets"])
+    evaluation = config["evaluation"]  # distances, concat where set, lstm / paper per set
+    assert len(references) == 1 + (evaluation["ablation_train_set"] is not None) + len(
+        evaluation["lstm_train_sets"]) + len(evaluation["paper_train_sets"])
     assert counts["train_head"] == 5 and counts["train_reference_head"] == len(references)
     # one evaluation job per model (5 heads and the reference heads) on all five test sets
     assert counts["evaluate_head"] == 5 + len(references)
