@@ -198,3 +198,27 @@ def test_cached_projections_give_the_heads_own_doas(contrast):
     tracker.appearance.memory.agent_fresh[:] = False
     rounded = _all_pairs(tracker, detections)
     np.testing.assert_allclose(rounded, got, atol=0.03)
+
+
+def test_ring_distances_of_unscored_hits_are_rewritten_when_the_track_is_scored():
+    """A hit only marks its ring slot stale; when the track is next scored, every stale
+    row of its ring distances is rewritten, so they equal the ring's own squared
+    distances however many hits (and ring wraps) went unscored."""
+    torch.manual_seed(4)
+    head = MSDoASHead(HeadArch(feature_dim=6, contrast="distance_sets", memory=3,
+                               evidence_hidden=4, coherence_hidden=4)).eval()
+    strategy = MultiShot(head, memory=3)
+    rng = np.random.default_rng(4)
+    strategy.begin_frame(rng.normal(size=(2, 6)).astype(np.float32))
+    strategy.born(np.arange(2))
+    for hits in range(1, 8):  # unscored hits: the ring wraps twice
+        strategy.begin_frame(rng.normal(size=(2, 6)).astype(np.float32))
+        strategy.remember(np.arange(2), np.arange(2))
+        assert strategy.memory.stale.any()
+        if hits in (2, 7):  # scored now: both tracks are mature from the second hit on
+            strategy.similarity(np.ones((2, 2), bool), np.arange(2))
+            memory = strategy.memory
+            assert not memory.stale.any()
+            raw = memory.raw.astype(np.float64)
+            gram = np.square(raw[:, :, None] - raw[:, None]).sum(-1)
+            np.testing.assert_allclose(memory.within, gram, rtol=1e-4, atol=1e-5)
