@@ -82,7 +82,7 @@ head:                    # the MS-DoAS head, one per TR set (results/heads/TR{1.
                          # interaction: the paper's LSTM with [p, F(a), |p-F(a)|, p*F(a)] ->
                          # hidden ReLU -> 2 logits, p = W F(d); concat: the paper's literal
                          # (separable) layer; distances: the evidence branch alone
-                         # (docs/method.md: each branch; the accuracy table: the ablation)
+                         # (docs/method.md: each branch; docs/experiments.md: the ablation)
   contrast_hidden: 64    # hidden units of the interaction contrast layer
   evidence_hidden: 32    # hidden units of the evidence layer
   coherence_hidden: 32   # hidden units of the coherence branch (per element and after pooling)
