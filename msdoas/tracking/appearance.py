@@ -119,6 +119,26 @@ class AgentMemory(RowArrays):
     coherence: np.ndarray  # (A, T, 3) float32 history coherence, recent first, where fresh
     agent_fresh: np.ndarray  # (A,) bool
 
+    @classmethod
+    def born(cls, features: np.ndarray, entries: np.ndarray, norms: np.ndarray | None,
+             length: int, coherence: bool, hidden: int) -> "AgentMemory":
+        """New tracks' memory from their first (N, D) features and history entries;
+        ``norms`` (the features' squared norms) where the head reads the raw ring."""
+        n = len(features)
+        history = np.zeros((n, length, entries.shape[1]), entries.dtype)
+        history[:, 0] = entries
+        raw = np.zeros((n, length, features.shape[1] if norms is not None else 0), np.float32)
+        raw_norm = np.zeros((n, length), np.float32)
+        if norms is not None:
+            raw[:, 0], raw_norm[:, 0] = features, norms
+        ring = length if coherence else 0
+        stale = np.zeros((n, ring), bool)
+        stale[:, :1] = True  # the first feature's row
+        return cls(features, history, raw, raw_norm, np.zeros((n, ring, ring), np.float32),
+                   stale, np.zeros(n, np.int64), np.ones(n, np.int64),
+                   np.zeros((n, hidden), np.float32), np.zeros((n, ring, 3), np.float32),
+                   np.zeros(n, bool))
+
 
 class MultiShot(MotionOnly):
     """MS-DoAS of each mature track's last T features (the head: its distance branches, and its
@@ -163,34 +183,13 @@ class MultiShot(MotionOnly):
             agent = np.flatnonzero(mature)
             pair_rows, pair_cols = np.nonzero(feasible[agent])
             tracks, dets = agent[pair_rows], high[pair_cols]
-            to_ring = self._ring_distances(agent, tracks, dets) if self.evidence else None
+            to_ring = (ring_distances(memory, agent, tracks, self.features[dets],
+                                      self.norms[dets], self.coherence)
+                       if self.evidence else None)
             self._encode_stale(agent)
             similarity[tracks, pair_cols] = self.scorer.pair_doas(
                 self.encoded[dets], memory.agent[tracks], *self._evidence(tracks, to_ring))
         return similarity
-
-    def _ring_distances(self, agent: np.ndarray, tracks: np.ndarray, dets: np.ndarray
-                        ) -> np.ndarray:
-        """(P, T) squared distances of each pair's detection to its track's ring, most
-        recent first; the stale ``within`` rows of the ``agent`` tracks rewritten from the
-        same product (each track's ring read once)."""
-        memory = self.memory
-        queries, norms = self.features[dets], self.norms[dets]
-        if self.coherence:
-            stale_rows, stale_slots = np.nonzero(memory.stale[agent])
-            stale_tracks = agent[stale_rows]
-            tracks = np.concatenate([tracks, stale_tracks])
-            queries = np.concatenate([queries, memory.raw[stale_tracks, stale_slots]])
-            norms = np.concatenate([norms, memory.raw_norm[stale_tracks, stale_slots]])
-        order = np.argsort(tracks, kind="stable")
-        squared = np.empty((len(tracks), memory.raw.shape[1]), np.float32)
-        squared[order] = ring_squared(memory, tracks[order], queries[order], norms[order])
-        pairs = len(dets)
-        if self.coherence:
-            rewrite_ring_rows(memory, stale_tracks, stale_slots, squared[pairs:])
-            memory.stale[agent] = False
-        return np.take_along_axis(squared[:pairs], _recent_first(memory.newest[tracks[:pairs]],
-                                                                 squared.shape[1]), axis=1)
 
     def _evidence(self, tracks: np.ndarray, to_ring: np.ndarray | None
                   ) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -234,25 +233,9 @@ class MultiShot(MotionOnly):
         memory.agent_fresh[rows] = False
 
     def born(self, dets: np.ndarray) -> None:
-        n = len(dets)
-        history = np.zeros((n, self.memory_length, self.entries.shape[1]), self.entries.dtype)
-        history[:, 0] = self.entries[dets]
-        width = self.features.shape[1] if self.evidence else 0
-        raw = np.zeros((n, self.memory_length, width), np.float32)
-        raw_norm = np.zeros((n, self.memory_length), np.float32)
-        if self.evidence:
-            raw[:, 0] = self.features[dets]
-            raw_norm[:, 0] = self.norms[dets]
-        ring = self.memory_length if self.coherence else 0
-        stale = np.zeros((n, ring), bool)
-        stale[:, :1] = True  # the first feature's row
-        new = AgentMemory(self.features[dets], history, raw, raw_norm,
-                          np.zeros((n, ring, ring), np.float32), stale, np.zeros(n, np.int64),
-                          np.ones(n, np.int64),
-                          np.zeros((n, self.scorer.hidden_size), np.float32),
-                          np.zeros((n, self.memory_length if self.coherence else 0, 3),
-                                   np.float32),
-                          np.zeros(n, bool))
+        new = AgentMemory.born(self.features[dets], self.entries[dets],
+                               self.norms[dets] if self.evidence else None,
+                               self.memory_length, self.coherence, self.scorer.hidden_size)
         self.memory = new if self.memory is None else self.memory.extend(new)
 
     def keep(self, keep: np.ndarray) -> None:
@@ -263,6 +246,28 @@ class MultiShot(MotionOnly):
 def _recent_first(newest: np.ndarray, length: int) -> np.ndarray:
     """(A, T) ring slots of each track, most recent first."""
     return (newest[:, None] - np.arange(length)) % length
+
+
+def ring_distances(memory: AgentMemory, agent: np.ndarray, tracks: np.ndarray,
+                   queries: np.ndarray, norms: np.ndarray, coherence: bool) -> np.ndarray:
+    """(P, T) squared distances of each pair's (P, D) detection ``queries`` to its track's
+    ring, most recent first; with ``coherence``, the stale ``within`` rows of the ``agent``
+    tracks rewritten from the same product (each track's ring read once)."""
+    pairs = len(tracks)
+    if coherence:
+        stale_rows, stale_slots = np.nonzero(memory.stale[agent])
+        stale_tracks = agent[stale_rows]
+        tracks = np.concatenate([tracks, stale_tracks])
+        queries = np.concatenate([queries, memory.raw[stale_tracks, stale_slots]])
+        norms = np.concatenate([norms, memory.raw_norm[stale_tracks, stale_slots]])
+    order = np.argsort(tracks, kind="stable")
+    squared = np.empty((len(tracks), memory.raw.shape[1]), np.float32)
+    squared[order] = ring_squared(memory, tracks[order], queries[order], norms[order])
+    if coherence:
+        rewrite_ring_rows(memory, stale_tracks, stale_slots, squared[pairs:])
+        memory.stale[agent] = False
+    return np.take_along_axis(squared[:pairs], _recent_first(memory.newest[tracks[:pairs]],
+                                                             squared.shape[1]), axis=1)
 
 
 def ring_squared(memory: AgentMemory, tracks: np.ndarray, queries: np.ndarray,

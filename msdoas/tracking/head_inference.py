@@ -56,17 +56,18 @@ class HeadInference:
         weights = head if isinstance(head, HeadWeights) else head_weights(head)
         self.arch, self.bf16 = weights.arch, bf16
         self.interaction = self.arch.uses_interaction
+        self.blocks = weights.arrays  # the contrast layer's blocks (_split_interaction, ...)
         self.lstm_weights, self.hidden_size = None, 0
         if self.arch.uses_lstm:
-            self._lstm_and_contrast(weights.arrays)
+            self._lstm(weights.arrays)
         if self.arch.uses_evidence:  # the evidence branch's layers, its logits added
             self.evidence_layers = weights.layers("evidence")
         if self.arch.uses_coherence:
             self.coherence_layers = weights.layers("coherence")
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
-    def _lstm_and_contrast(self, arrays: dict[str, np.ndarray]) -> None:
-        """The LSTM's weights (torch, for ``torch.lstm``) and the contrast layer's blocks."""
+    def _lstm(self, arrays: dict[str, np.ndarray]) -> None:
+        """The LSTM's weights and the shared projection as torch tensors (``torch.lstm``)."""
         import torch
         lstm_dtype = torch.bfloat16 if self.bf16 else torch.float32
         count = sum(key.startswith("lstm.") for key in arrays)
@@ -76,11 +77,6 @@ class HeadInference:
         if self.interaction:
             self.project_weight = torch.from_numpy(arrays["project_weight"])
             self.project_bias = torch.from_numpy(arrays["project_bias"])
-            (self.wp, self.wa, self.first_bias, self.w_pair, self.w_out) = (
-                arrays[k] for k in ("wp", "wa", "first_bias", "w_pair", "w_out"))
-        else:
-            self.wp, self.wa = arrays["wp"], arrays["wa"]
-        self.b_out = float(arrays["b_out"])
 
     def project(self, features: np.ndarray) -> np.ndarray:
         """(N, D) detection features -> (N, H) projections p = W F(d), fp32 (concat: F(d);
@@ -133,9 +129,10 @@ class HeadInference:
         """MS-DoAS of paired (P, H) projections, (P, hidden) agents and, for the evidence
         contrasts, their (P, T + 3) evidence (:func:`evidence_from_distances`) and, for the
         coherence one, their (P, T, 4) elements (:func:`coherence_from_squared`)."""
+        blocks = self.blocks
         if self.arch.contrast == "concat":
-            return _logistic(p @ self.wp + agents @ self.wa + self.b_out)
-        logit = self._interaction_logit(p, agents) if self.interaction else np.zeros(len(p))
+            return _logistic(p @ blocks["wp"] + agents @ blocks["wa"] + float(blocks["b_out"]))
+        logit = _interaction_logit(blocks, p, agents) if self.interaction else np.zeros(len(p))
         if self.arch.uses_evidence:
             if evidence is None:
                 raise ValueError("the evidence contrast needs each pair's evidence")
@@ -146,16 +143,6 @@ class HeadInference:
             logit += _coherence_logit(self.coherence_layers, elements)
         return _logistic(logit)
 
-    def _interaction_logit(self, p: np.ndarray, agents: np.ndarray) -> np.ndarray:
-        """Z1 - Z0 of the interaction layer, its first FC split by input blocks."""
-        pair = np.concatenate([np.abs(p - agents), p * agents], axis=1)
-        hidden = pair @ self.w_pair
-        hidden += p @ self.wp
-        hidden += agents @ self.wa
-        hidden += self.first_bias
-        np.maximum(hidden, 0.0, out=hidden)
-        return hidden @ self.w_out + self.b_out
-
     def doas_matrix(self, p: np.ndarray, agents: np.ndarray,
                     evidence: np.ndarray | None = None,
                     elements: np.ndarray | None = None) -> np.ndarray:
@@ -165,6 +152,18 @@ class HeadInference:
         flat = (None if x is None else x.reshape(len(rows), *x.shape[2:])
                 for x in (evidence, elements))
         return self.pair_doas(p[cols], agents[rows], *flat).reshape(len(agents), len(p))
+
+
+def _interaction_logit(blocks: dict[str, np.ndarray], p: np.ndarray, agents: np.ndarray
+                       ) -> np.ndarray:
+    """Z1 - Z0 of the interaction layer, its first FC split by input blocks."""
+    pair = np.concatenate([np.abs(p - agents), p * agents], axis=1)
+    hidden = pair @ blocks["w_pair"]
+    hidden += p @ blocks["wp"]
+    hidden += agents @ blocks["wa"]
+    hidden += blocks["first_bias"]
+    np.maximum(hidden, 0.0, out=hidden)
+    return hidden @ blocks["w_out"] + float(blocks["b_out"])
 
 
 def head_weights(head: "MSDoASHead") -> HeadWeights:

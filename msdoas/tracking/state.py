@@ -77,6 +77,11 @@ class TrackState(RowArrays):
         self.score[rows], self.box[rows] = scores, boxes
         self.confirmed[rows] |= self.streak[rows] >= min_hits
 
+    def alive(self, max_age: int) -> np.ndarray:
+        """Rows that live on: lost for at most ``max_age`` frames, and tentative ones only
+        while matched."""
+        return (self.since_update <= max_age) & (self.confirmed | (self.since_update == 0))
+
     def record_misses(self, rows: np.ndarray) -> None:
         """Rows unmatched this frame."""
         self.since_update[rows] += 1

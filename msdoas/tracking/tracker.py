@@ -49,6 +49,18 @@ def _check_frame(boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | N
                      "and line")
 
 
+def first_stage_cost(feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray,
+                     settings: TrackerSettings, similarity=None) -> np.ndarray:
+    """``w (1 - DoAS) + (1 - w) (1 - IoU)``, or ``1 - IoU`` without appearance
+    (``similarity`` None). Pairs no DoAS could change are not scored (DoAS 0): the same
+    matches, few LSTM passes."""
+    if similarity is None:
+        return 1 - overlap
+    scored = feasible & ~settled_pairs(feasible, overlap, settings.appearance_weight,
+                                       settings.max_cost)
+    return association_cost(similarity(scored, high), overlap, settings.appearance_weight)
+
+
 class Tracker:
     """``update(boxes, scores, features) -> [(track_id, box, score)]`` per frame;
     ``appearance``: a strategy of :mod:`~msdoas.tracking.appearance` or a variant name."""
@@ -95,7 +107,8 @@ class Tracker:
         feasible = feasible_pairs(overlaps[:, high], s.min_iou, s.gating and partial(
             self.kalman.gating_pairs, self.state.mean, projected_cov, measured[high]),
             self.state.confirmed)
-        cost = self._first_stage_cost(feasible, overlaps[:, high], high)
+        cost = first_stage_cost(feasible, overlaps[:, high], high, s,
+                                self._similarity if self.appearance.uses_features else None)
         rows, cols, left_tracks, left_high = assign(np.where(feasible, cost, np.inf),
                                                     s.max_cost)
         # 3. Tentative tracks against the high-score detections left, by IoU only: a track
@@ -124,17 +137,6 @@ class Tracker:
         # 8. Report the tracks matched now and, while coasting pays, the lost ones coasted.
         self.on_first_frame = False
         return self.state.reported(s, self.coasting.pays(s), self.frame_size)
-
-    def _first_stage_cost(self, feasible: np.ndarray, overlap: np.ndarray, high: np.ndarray
-                          ) -> np.ndarray:
-        """``w (1 - DoAS) + (1 - w) (1 - IoU)``, or ``1 - IoU`` without appearance. Pairs
-        no DoAS could change are not scored (DoAS 0): the same matches, few LSTM passes."""
-        s = self.settings
-        if not self.appearance.uses_features:
-            return 1 - overlap
-        scored = feasible & ~settled_pairs(feasible, overlap, s.appearance_weight, s.max_cost)
-        similarity = self._similarity(scored, high)
-        return association_cost(similarity, overlap, s.appearance_weight)
 
     def _similarity(self, feasible: np.ndarray, high: np.ndarray) -> np.ndarray:
         """The strategy's DoAS, on the sequence's own scale where ``appearance_scale``
@@ -170,8 +172,7 @@ class Tracker:
         state = self.state
         state.record_misses(missed)
         self.coasting.missed(state, missed, self.settings)
-        keep = (state.since_update <= self.settings.max_age) & (
-            state.confirmed | (state.since_update == 0))
+        keep = state.alive(self.settings.max_age)
         if not keep.all():
             self.state = state.select(keep)
             self.appearance.keep(keep)
