@@ -214,7 +214,7 @@ def _requirements() -> list[str]:
     return lines
 
 
-def _venv_python(venv: Path) -> Path:
+def venv_python(venv: Path) -> Path:
     """The venv's interpreter; running it needs no activation."""
     return venv / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
 
@@ -250,7 +250,7 @@ def ensure_venv(venv: Path) -> Path:
     first, then the whole file, so that the second resolve keeps the CPU torch."""
     requirements = _requirements()
     digest = hashlib.sha256(REQUIREMENTS.read_bytes()).hexdigest()
-    python = _venv_python(venv)
+    python = venv_python(venv)
     stamp = venv / STAMP
     if python.exists() and stamp.exists() and stamp.read_text().strip() == digest:
         return python

@@ -99,7 +99,8 @@ def association_fps(variant: str, det: pd.DataFrame, features: np.ndarray, frame
 def peer_fps(venv: Path, det: pd.DataFrame, threads: int) -> dict[str, float]:
     """roboflow ByteTrack's frames/s on ``det``, timed in the peers' venv (bench/peers.py's
     ``update_speed``); {} without that venv."""
-    python = venv / "bin" / "python"
+    from peers import venv_python  # bench/ is this script's first import path
+    python = venv_python(venv)
     if not python.exists():
         print(f"no peers venv at {venv} (python bench/peers.py makes it): ByteTrack not timed",
               file=sys.stderr)
