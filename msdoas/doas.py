@@ -30,9 +30,11 @@ def single_shot_doas_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 1.0 - np.tanh(np.maximum(d, 0.0) / 2.0)
 
 
-def _tanh_distance(squared: np.ndarray) -> np.ndarray:
+def tanh_distance(squared: np.ndarray) -> np.ndarray:
     """1 - single-shot DoAS from squared distances (clipped at 0: a Gram's rounding), fp32."""
-    return np.tanh(np.maximum(squared, 0.0) / 2.0).astype(np.float32)
+    distance = np.maximum(squared, 0.0)
+    distance *= 0.5
+    return np.tanh(distance, out=distance).astype(np.float32, copy=False)
 
 
 def evidence_from_squared(squared: np.ndarray) -> np.ndarray:
@@ -40,8 +42,14 @@ def evidence_from_squared(squared: np.ndarray) -> np.ndarray:
     first -> (P, T + 3) evidence, as
     :func:`msdoas.head.inputs.evidence` computes it in training (the MS-DoAS head's evidence
     contrast): 1 - single-shot DoAS, sorted, then x1..x3 in order."""
-    distance = _tanh_distance(squared)
-    return np.concatenate([np.sort(distance, axis=1), distance[:, :ORDERED_EVIDENCE]], axis=1)
+    distance = tanh_distance(squared)
+    return evidence_from_parts(distance, distance[:, :ORDERED_EVIDENCE])
+
+
+def evidence_from_parts(distance: np.ndarray, recent: np.ndarray) -> np.ndarray:
+    """:func:`evidence_from_squared` from the (P, T) tanh distances 1 - DoAS in any order
+    and the (P, ORDERED_EVIDENCE) most recent of them, most recent first."""
+    return np.concatenate([np.sort(distance, axis=1), recent], axis=1)
 
 
 def history_coherence_from_squared(within: np.ndarray) -> np.ndarray:
@@ -49,7 +57,7 @@ def history_coherence_from_squared(within: np.ndarray) -> np.ndarray:
     (A, T, 3): each element's mean and least tanh(d^2 / 2) to the other elements, and its
     recency i / T, as :func:`msdoas.head.inputs.history_coherence` computes them in training."""
     count, T = within.shape[:2]
-    distance = _tanh_distance(within)
+    distance = tanh_distance(within)
     others = ~np.eye(T, dtype=bool)
     mean = (distance * others).sum(-1) / (T - 1)
     least = np.where(others, distance, np.inf).min(-1)
@@ -61,4 +69,4 @@ def coherence_from_squared(squared: np.ndarray, coherence: np.ndarray) -> np.nda
     """(P, T) squared distances of each pair's detection to its track's last T features and
     the (P, T, 3) :func:`history_coherence_from_squared` of that track -> (P, T, 4), the
     coherence elements of :func:`msdoas.head.inputs.coherence_elements`."""
-    return np.concatenate([_tanh_distance(squared)[..., None], coherence], -1)
+    return np.concatenate([tanh_distance(squared)[..., None], coherence], -1)

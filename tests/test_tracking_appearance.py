@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from msdoas.doas import single_shot_doas_matrix
+from msdoas.doas import history_coherence_from_squared, single_shot_doas_matrix
 from msdoas.head.model import HeadArch, MSDoASHead
 from msdoas.tracking.appearance import (STRATEGIES, MotionOnly, MultiShot, SingleShot,
-                                        make_appearance)
+                                        make_appearance, ring_coherence)
 from msdoas.tracking.head_inference import HeadInference
 from msdoas.tracking.run import track_detections
 from msdoas.tracking.settings import TrackerSettings
@@ -202,8 +202,8 @@ def test_cached_projections_give_the_heads_own_doas(contrast):
 
 def test_ring_distances_of_unscored_hits_are_rewritten_when_the_track_is_scored():
     """A hit only marks its ring slot stale; when the track is next scored, every stale
-    row of its ring distances is rewritten, so they equal the ring's own squared
-    distances however many hits (and ring wraps) went unscored."""
+    row of its ring distances is rewritten, so they equal the ring's own tanh distances
+    however many hits (and ring wraps) went unscored."""
     torch.manual_seed(4)
     head = MSDoASHead(HeadArch(feature_dim=6, contrast="distance_sets", memory=3,
                                evidence_hidden=4, coherence_hidden=4)).eval()
@@ -221,4 +221,61 @@ def test_ring_distances_of_unscored_hits_are_rewritten_when_the_track_is_scored(
             assert not memory.stale.any()
             raw = memory.raw.astype(np.float64)
             gram = np.square(raw[:, :, None] - raw[:, None]).sum(-1)
-            np.testing.assert_allclose(memory.within, gram, rtol=1e-4, atol=1e-5)
+            np.testing.assert_allclose(memory.within, np.tanh(gram / 2), rtol=1e-4,
+                                       atol=1e-5)
+
+
+def _ring_strategy(seed: int, tracks: int = 3, memory: int = 4) -> tuple[MultiShot, np.ndarray]:
+    """A distance-set strategy whose ``tracks`` tracks are mature and fully scored, and a
+    random number generator for the next frames."""
+    torch.manual_seed(seed)
+    head = MSDoASHead(HeadArch(feature_dim=6, contrast="distance_sets", memory=memory,
+                               evidence_hidden=4, coherence_hidden=4)).eval()
+    strategy = MultiShot(head, memory=memory)
+    rng = np.random.default_rng(seed)
+    strategy.begin_frame(rng.normal(size=(tracks, 6)).astype(np.float32))
+    strategy.born(np.arange(tracks))
+    for _ in range(memory + 2):
+        strategy.begin_frame(rng.normal(size=(tracks, 6)).astype(np.float32))
+        strategy.remember(np.arange(tracks), np.arange(tracks))
+    strategy.similarity(np.ones((tracks, tracks), bool), np.arange(tracks))
+    return strategy, rng
+
+
+def _ring_tanh_gram(memory) -> np.ndarray:
+    raw = memory.raw.astype(np.float64)
+    return np.tanh(np.square(raw[:, :, None] - raw[:, None]).sum(-1) / 2)
+
+
+def test_a_scored_hit_writes_its_ring_row_from_the_pair_distances():
+    """A hit whose pair was scored this frame takes its new slot's ring distances from the
+    pair's own distances: nothing is left stale, and they equal the ring's."""
+    strategy, rng = _ring_strategy(5)
+    strategy.begin_frame(rng.normal(size=(3, 6)).astype(np.float32))
+    feasible = np.zeros((3, 3), bool)
+    feasible[[0, 1, 1, 2], [2, 0, 1, 1]] = True
+    strategy.similarity(feasible, np.arange(3))
+    assert not strategy.memory.stale.any()
+    strategy.remember(np.array([0, 1, 2]), np.array([2, 0, 1]))  # each a scored pair
+    memory = strategy.memory
+    assert not memory.stale.any()
+    np.testing.assert_allclose(memory.within, _ring_tanh_gram(memory), rtol=1e-4, atol=1e-5)
+    strategy.begin_frame(rng.normal(size=(3, 6)).astype(np.float32))
+    strategy.remember(np.array([0]), np.array([1]))  # not scored: marked stale
+    assert strategy.memory.stale.sum() == 1 and strategy.memory.stale[0].any()
+
+
+def test_ring_coherence_is_the_history_coherence_in_slot_order():
+    """The coherence kept per ring slot equals the training inputs' history coherence of
+    the same features read most recent first (the ring is a rotation of the history)."""
+    strategy, _ = _ring_strategy(6, memory=5)
+    memory = strategy.memory
+    rows = np.arange(3)
+    got = ring_coherence(memory, rows)
+    raw = memory.raw.astype(np.float64)
+    for row in rows:
+        recent_first = (memory.newest[row] - np.arange(5)) % 5  # slots, newest first
+        ring = raw[row, recent_first]
+        squared = np.square(ring[:, None] - ring[None]).sum(-1)
+        want = history_coherence_from_squared(squared[None])[0]
+        np.testing.assert_allclose(got[row, recent_first], want, rtol=1e-4, atol=1e-5)

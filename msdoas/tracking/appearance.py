@@ -23,11 +23,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msdoas.doas import (coherence_from_squared, evidence_from_squared,
-                         history_coherence_from_squared, single_shot_doas_matrix)
+from msdoas.doas import (ORDERED_EVIDENCE, evidence_from_parts, single_shot_doas_matrix,
+                         tanh_distance)
+from msdoas.tracking.head_inference import CoherenceInputs, HeadInference
 from msdoas.tracking.state import RowArrays
 from msdoas.tracking.variants import MOTION, MULTI_SHOT, NEEDS, SINGLE_SHOT, needs_of, strategy_of
 
+
+NO_ROWS = np.zeros(0, np.intp)
+NO_ROWS.flags.writeable = False
+VECTOR_PRODUCTS = 3  # a track's ring distances: vector products up to this many queries
 
 
 class MotionOnly:
@@ -98,12 +103,13 @@ class AgentMemory(RowArrays):
     shifted on each hit: the LSTM input of a frame is one gather, and no feature is
     projected twice (for a bf16 LSTM, as bf16 bit patterns, see
     :meth:`HeadInference.history_entries`). ``latest`` is read for young tracks only, so it
-    is not updated once a track is mature. ``within`` keeps the squared distances between
-    the ring's slots; a hit only marks its slot ``stale``, and the slot's row and column
+    is not updated once a track is mature. ``within`` keeps the tanh distances 1 - DoAS
+    between the ring's slots; a hit only marks its slot ``stale``, and the slot's row and column
     are rewritten when the track is next scored, in the same product as that frame's pair
     distances (most matches are settled by motion and never scored: no ring is read for
-    them). ``agent`` (the LSTM's F(a)) and ``coherence`` (each element's agreement with
-    the rest of the history) are kept while ``agent_fresh``: an unmatched track keeps its
+    them). ``agent`` (the LSTM's F(a)) and ``coherence`` (the coherence branch's first layer
+    on each element's agreement with the rest of the history,
+    :meth:`HeadInference.coherence_track_part`) are kept while ``agent_fresh``: an unmatched track keeps its
     history, so neither is computed again.
     """
 
@@ -111,19 +117,20 @@ class AgentMemory(RowArrays):
     history: np.ndarray  # (A, T, H) projections of the last T features (float32, or bf16 bits)
     raw: np.ndarray  # (A, T, D) float32 last T features, a ring (width 0 without evidence)
     raw_norm: np.ndarray  # (A, T) float32 their squared norms
-    within: np.ndarray  # (A, T, T) float32 squared distances between ring slots (coherence)
+    within: np.ndarray  # (A, T, T) float32 tanh distances between ring slots (coherence)
     stale: np.ndarray  # (A, T) bool: ring slots whose ``within`` row is out of date
     newest: np.ndarray  # (A,) the ring slot of the most recent feature
     observed: np.ndarray  # (A,) features seen
     agent: np.ndarray  # (A, hidden) float32 F(a) of the history, valid where agent_fresh
-    coherence: np.ndarray  # (A, T, 3) float32 history coherence, recent first, where fresh
+    coherence: np.ndarray  # (A, T, C) float32 the element layer's history terms, slot order
     agent_fresh: np.ndarray  # (A,) bool
 
     @classmethod
     def born(cls, features: np.ndarray, entries: np.ndarray, norms: np.ndarray | None,
-             length: int, coherence: bool, hidden: int) -> "AgentMemory":
+             length: int, coherence: bool, hidden: int, width: int = 0) -> "AgentMemory":
         """New tracks' memory from their first (N, D) features and history entries;
-        ``norms`` (the features' squared norms) where the head reads the raw ring."""
+        ``norms`` (the features' squared norms) where the head reads the raw ring; ``width``
+        the coherence branch's element layer."""
         n = len(features)
         history = np.zeros((n, length, entries.shape[1]), entries.dtype)
         history[:, 0] = entries
@@ -136,8 +143,40 @@ class AgentMemory(RowArrays):
         stale[:, :1] = True  # the first feature's row
         return cls(features, history, raw, raw_norm, np.zeros((n, ring, ring), np.float32),
                    stale, np.zeros(n, np.int64), np.ones(n, np.int64),
-                   np.zeros((n, hidden), np.float32), np.zeros((n, ring, 3), np.float32),
+                   np.zeros((n, hidden), np.float32), np.zeros((n, ring, width), np.float32),
                    np.zeros(n, bool))
+
+
+class ScoredPairs:
+    """The (track, detection) pairs scored in this frame and their tanh distances to the
+    track's ring, in slot order: a matched pair's distances are its new slot's ring
+    distances (the slot it replaces set to zero), so a hit of a scored track costs no
+    second product."""
+
+    def __init__(self) -> None:
+        self.index: np.ndarray | None = None  # (A, N) each pair's row in distance, or -1
+        self.distance: list[np.ndarray] = []
+        self.count = 0
+
+    def add(self, tracks: np.ndarray, dets: np.ndarray, distance: np.ndarray,
+            track_count: int, detection_count: int) -> None:
+        """Pairs (tracks, dets) of a frame with these counts of tracks and detections."""
+        if self.index is None:
+            self.index = np.full((track_count, detection_count), -1, np.intp)
+        self.index[tracks, dets] = np.arange(self.count, self.count + len(tracks))
+        self.count += len(tracks)
+        self.distance.append(distance)
+
+    def find(self, rows: np.ndarray, dets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R,) bool: which of the pairs (rows, dets) were scored; and their (found, T)
+        tanh distances (copies)."""
+        if self.index is None:
+            return np.zeros(len(rows), bool), np.zeros((0, 0), np.float32)
+        where = self.index[rows, dets]
+        found = where >= 0
+        distance = (self.distance[0] if len(self.distance) == 1
+                    else np.concatenate(self.distance))
+        return found, distance[where[found]]
 
 
 class MultiShot(MotionOnly):
@@ -149,7 +188,6 @@ class MultiShot(MotionOnly):
 
     def __init__(self, head, memory: int, bf16: bool = False) -> None:
         self.features = np.zeros((0, 0), np.float32)
-        from msdoas.tracking.head_inference import HeadInference  # torch only for this one
         self.scorer = HeadInference(head, bf16=bf16)
         self.memory_length = memory
         self.memory: AgentMemory | None = None
@@ -162,6 +200,7 @@ class MultiShot(MotionOnly):
         """Project the frame's detections once, and round them once for the histories."""
         self.features = _feature_rows(features)
         self.encoded = self.entries = None
+        self.scored = ScoredPairs()
         if len(self.features):
             self.encoded = self.scorer.project(self.features)
             self.entries = self.scorer.history_entries(self.encoded)
@@ -183,25 +222,35 @@ class MultiShot(MotionOnly):
             agent = np.flatnonzero(mature)
             pair_rows, pair_cols = np.nonzero(feasible[agent])
             tracks, dets = agent[pair_rows], high[pair_cols]
-            to_ring = (ring_distances(memory, agent, tracks, self.features[dets],
-                                      self.norms[dets], self.coherence)
-                       if self.evidence else None)
+            distance = None
+            if self.evidence:
+                distance = tanh_distance(ring_distances(
+                    memory, agent, tracks, self.features[dets], self.norms[dets],
+                    self.coherence))
+                if self.coherence:
+                    self.scored.add(tracks, dets, distance, memory.stale.shape[0],
+                                    len(self.features))
             self._encode_stale(agent)
             similarity[tracks, pair_cols] = self.scorer.pair_doas(
-                self.encoded[dets], memory.agent[tracks], *self._evidence(tracks, to_ring))
+                self.encoded[dets], memory.agent[tracks], *self._evidence(tracks, distance))
         return similarity
 
-    def _evidence(self, tracks: np.ndarray, to_ring: np.ndarray | None
-                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """(P, T + 3) evidence and (P, T, 4) coherence elements of the pairs (None where
-        the head reads none), from the squared distances ``to_ring`` of each pair's
-        detection to its track's last T features, most recent first."""
-        if to_ring is None:
+    def _evidence(self, tracks: np.ndarray, distance: np.ndarray | None
+                  ) -> tuple[np.ndarray | None, CoherenceInputs | None]:
+        """(P, T + 3) evidence and the coherence inputs of the pairs (None where the head
+        reads none), from the tanh distances of each pair's detection to its track's ring,
+        in slot order: the evidence sorts them and reads the most recent in order; the
+        coherence branch pools over the elements, so it reads them in slot order, as its
+        track terms are kept."""
+        if distance is None:
             return None, None
-        if not self.coherence:
-            return evidence_from_squared(to_ring), None
-        coherence = self.memory.coherence[tracks]
-        return evidence_from_squared(to_ring), coherence_from_squared(to_ring, coherence)
+        pairs, length = distance.shape
+        slots = _recent_first(self.memory.newest[tracks], length, ORDERED_EVIDENCE)
+        slots += np.arange(0, pairs * length, length)[:, None]
+        recent = distance.ravel()[slots]
+        return evidence_from_parts(distance, recent), (
+            CoherenceInputs(distance, self.memory.coherence[tracks]) if self.coherence
+            else None)
 
     def _encode_stale(self, rows: np.ndarray) -> None:
         """F(a) and the history coherence of the tracks ``rows`` whose history changed
@@ -210,9 +259,11 @@ class MultiShot(MotionOnly):
         stale = rows[~memory.agent_fresh[rows]]
         if not len(stale):
             return
-        memory.agent[stale] = self.scorer.encode(memory.history[stale])
+        if self.scorer.hidden_size:
+            memory.agent[stale] = self.scorer.encode(memory.history[stale])
         if self.coherence:
-            memory.coherence[stale] = ring_coherence(memory, stale)
+            memory.coherence[stale] = self.scorer.coherence_track_part(
+                ring_coherence(memory, stale))
         memory.agent_fresh[stale] = True
 
     def remember(self, rows: np.ndarray, dets: np.ndarray) -> None:
@@ -221,21 +272,27 @@ class MultiShot(MotionOnly):
         # Only young tracks read their latest feature: copy it for those (rarely any), not
         # 1000 floats per match and frame.
         young = memory.observed[rows] < self.memory_length
-        memory.latest[rows[young]] = self.features[dets[young]]
-        memory.history[rows, 1:] = memory.history[rows, :-1]
-        memory.history[rows, 0] = self.entries[dets]
+        if young.any():
+            memory.latest[rows[young]] = self.features[dets[young]]
+        if memory.history.shape[2]:  # the LSTM's inputs (none without an LSTM)
+            memory.history[rows, 1:] = memory.history[rows, :-1]
+            memory.history[rows, 0] = self.entries[dets]
         if self.evidence:
             slot = memory.newest[rows] = (memory.newest[rows] + 1) % self.memory_length
             memory.raw[rows, slot] = self.features[dets]
             memory.raw_norm[rows, slot] = self.norms[dets]
-            if self.coherence:
-                memory.stale[rows, slot] = True
+            if self.coherence:  # the new slot's ring distances: scored now, or later
+                found, distance = self.scored.find(rows, dets)
+                if found.any():
+                    rewrite_ring_rows(memory, rows[found], slot[found], distance)
+                memory.stale[rows[~found], slot[~found]] = True
         memory.agent_fresh[rows] = False
 
     def born(self, dets: np.ndarray) -> None:
         new = AgentMemory.born(self.features[dets], self.entries[dets],
                                self.norms[dets] if self.evidence else None,
-                               self.memory_length, self.coherence, self.scorer.hidden_size)
+                               self.memory_length, self.coherence, self.scorer.hidden_size,
+                               self.scorer.coherence_width)
         self.memory = new if self.memory is None else self.memory.extend(new)
 
     def keep(self, keep: np.ndarray) -> None:
@@ -243,66 +300,86 @@ class MultiShot(MotionOnly):
             self.memory = self.memory.select(keep)
 
 
-def _recent_first(newest: np.ndarray, length: int) -> np.ndarray:
-    """(A, T) ring slots of each track, most recent first."""
-    return (newest[:, None] - np.arange(length)) % length
+def _recent_first(newest: np.ndarray, length: int, count: int | None = None) -> np.ndarray:
+    """(A, count) ring slots of each track, most recent first (count: all T)."""
+    return (newest[:, None] - np.arange(length if count is None else count)) % length
 
 
 def ring_distances(memory: AgentMemory, agent: np.ndarray, tracks: np.ndarray,
                    queries: np.ndarray, norms: np.ndarray, coherence: bool) -> np.ndarray:
     """(P, T) squared distances of each pair's (P, D) detection ``queries`` to its track's
-    ring, most recent first; with ``coherence``, the stale ``within`` rows of the ``agent``
-    tracks rewritten from the same product (each track's ring read once)."""
+    ring, in slot order (``tracks`` sorted); with ``coherence``, the stale ``within`` rows
+    of the ``agent`` tracks rewritten from the same product (each track's ring read once)."""
     pairs = len(tracks)
-    if coherence:
-        stale_rows, stale_slots = np.nonzero(memory.stale[agent])
-        stale_tracks = agent[stale_rows]
-        tracks = np.concatenate([tracks, stale_tracks])
-        queries = np.concatenate([queries, memory.raw[stale_tracks, stale_slots]])
-        norms = np.concatenate([norms, memory.raw_norm[stale_tracks, stale_slots]])
+    stale_rows, stale_slots = (np.nonzero(memory.stale[agent]) if coherence
+                               else (NO_ROWS, NO_ROWS))
+    if not len(stale_rows):
+        return ring_squared(memory, tracks, queries, norms)
+    stale_tracks = agent[stale_rows]
+    tracks = np.concatenate([tracks, stale_tracks])
+    queries = np.concatenate([queries, memory.raw[stale_tracks, stale_slots]])
+    norms = np.concatenate([norms, memory.raw_norm[stale_tracks, stale_slots]])
     order = np.argsort(tracks, kind="stable")
     squared = np.empty((len(tracks), memory.raw.shape[1]), np.float32)
     squared[order] = ring_squared(memory, tracks[order], queries[order], norms[order])
-    if coherence:
-        rewrite_ring_rows(memory, stale_tracks, stale_slots, squared[pairs:])
-        memory.stale[agent] = False
-    return np.take_along_axis(squared[:pairs], _recent_first(memory.newest[tracks[:pairs]],
-                                                             squared.shape[1]), axis=1)
+    rewrite_ring_rows(memory, stale_tracks, stale_slots, tanh_distance(squared[pairs:]))
+    memory.stale[agent] = False
+    return squared[:pairs]
 
 
 def ring_squared(memory: AgentMemory, tracks: np.ndarray, queries: np.ndarray,
                  norms: np.ndarray) -> np.ndarray:
     """(Q, T) squared distances ||x||^2 + ||q||^2 - 2 x.q of each (Q, D) query to its
-    track's ring, in slot order; ``tracks`` sorted, so each track's k queries go through
-    one batched (k, D) x (D, T) product and each ring is read once."""
-    first = np.empty(len(tracks), bool)
-    first[:1] = True
-    np.not_equal(tracks[1:], tracks[:-1], out=first[1:])
-    starts = np.flatnonzero(first)
-    group = np.cumsum(first) - 1  # each query's track among those
-    place = np.arange(len(tracks)) - starts[group]  # and its place among that track's
-    padded = np.zeros((len(starts), place.max() + 1, queries.shape[1]), np.float32)
-    padded[group, place] = queries
-    dots = np.matmul(padded, memory.raw[tracks[starts]].transpose(0, 2, 1))[group, place]
-    return memory.raw_norm[tracks] + norms[:, None] - 2 * dots
+    track's ring, in slot order; ``tracks`` sorted, so each track's queries are multiplied
+    with its ring in place (no gathered or padded copy of the rings: at a hundred tracks
+    those copies cost more than the products): one (T, D) x (D,) product per query for
+    up to :data:`VECTOR_PRODUCTS` queries (BLAS's small matrix products cost as much as
+    three vector ones), one matrix product for more."""
+    dots = np.empty((len(tracks), memory.raw.shape[1]), np.float32)
+    raw = memory.raw
+    for track, start, stop in _runs(tracks):
+        ring = raw[track]
+        if stop - start > VECTOR_PRODUCTS:
+            np.matmul(queries[start:stop], ring.T, out=dots[start:stop])
+            continue
+        for query in range(start, stop):
+            np.dot(ring, queries[query], out=dots[query])
+    dots *= -2.0
+    dots += memory.raw_norm[tracks]
+    dots += norms[:, None]
+    return dots
+
+
+def _runs(values: np.ndarray) -> list[tuple[int, int, int]]:
+    """(value, start, stop) of each run of equal ``values`` (sorted), as Python ints."""
+    cuts = (np.flatnonzero(values[1:] != values[:-1]) + 1).tolist()
+    starts = [0, *cuts] if len(values) else []
+    return list(zip(values[starts].tolist(), starts, [*cuts, len(values)]))
 
 
 def rewrite_ring_rows(memory: AgentMemory, tracks: np.ndarray, slots: np.ndarray,
-                      squared: np.ndarray) -> None:
+                      distance: np.ndarray) -> None:
     """``memory.within`` with the row and column of each (track, slot) set to its (T,)
-    ``squared`` distances to that track's ring (zero to itself)."""
-    squared[np.arange(len(slots)), slots] = 0.0
-    memory.within[tracks, slots] = squared
-    memory.within[tracks, :, slots] = squared
+    tanh ``distance`` to that track's ring (zero to itself)."""
+    distance[np.arange(len(slots)), slots] = 0.0
+    memory.within[tracks, slots] = distance
+    memory.within[tracks, :, slots] = distance
 
 
 def ring_coherence(memory: AgentMemory, rows: np.ndarray) -> np.ndarray:
-    """(M, T, 3) history coherence of ``rows`` from their ring distances, most recent
-    first (:func:`msdoas.doas.history_coherence_from_squared`)."""
-    recent_first = _recent_first(memory.newest[rows], memory.within.shape[1])
-    tracks = np.arange(len(rows))[:, None, None]
-    within = memory.within[rows][tracks, recent_first[:, :, None], recent_first[:, None]]
-    return history_coherence_from_squared(within)
+    """(M, T, 3) history coherence of ``rows`` from their ring distances, in slot order:
+    :func:`msdoas.doas.history_coherence_from_squared` of each ring (each element's mean
+    and least distance to the others, the diagonal being zero) with each slot's recency."""
+    length = memory.within.shape[1]
+    distance = memory.within[rows]
+    coherence = np.empty((len(rows), length, 3), np.float32)
+    np.add.reduce(distance, axis=2, out=coherence[..., 0])
+    coherence[..., 0] /= length - 1
+    distance.reshape(len(rows), -1)[:, ::length + 1] = np.inf  # the diagonal
+    np.minimum.reduce(distance, axis=2, out=coherence[..., 1])
+    coherence[..., 2] = _recent_first(memory.newest[rows], length)
+    coherence[..., 2] /= length
+    return coherence
 
 
 STRATEGIES = {MULTI_SHOT: MultiShot, SINGLE_SHOT: SingleShot, MOTION: MotionOnly}

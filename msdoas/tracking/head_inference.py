@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -23,6 +23,15 @@ if TYPE_CHECKING:
     from msdoas.head.model import MSDoASHead
 
 WEIGHTS_FORMAT = "msdoas-head-weights/1"
+
+
+class CoherenceInputs(NamedTuple):
+    """The coherence branch's input for P pairs, split as the tracker keeps it: each pair's
+    (P, T) tanh distances to its track's history, and the (P, T, C) terms of the element
+    layer that depend on the track alone (:meth:`HeadInference.coherence_track_part`)."""
+
+    distance: np.ndarray
+    track_part: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -61,9 +70,11 @@ class HeadInference:
         if self.arch.uses_lstm:
             self._lstm(weights.arrays)
         if self.arch.uses_evidence:  # the evidence branch's layers, its logits added
-            self.evidence_layers = weights.layers("evidence")
+            self.evidence_branch = LogitMLP(weights.layers("evidence"))
+        self.coherence_width = 0
         if self.arch.uses_coherence:
-            self.coherence_layers = weights.layers("coherence")
+            self.coherence_branch = CoherenceBranch(weights.layers("coherence"))
+            self.coherence_width = self.coherence_branch.width
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def _lstm(self, arrays: dict[str, np.ndarray]) -> None:
@@ -123,12 +134,22 @@ class HeadInference:
                                       False, True)
             return hidden[0, :count].float().numpy()
 
+    def coherence_track_part(self, coherence: np.ndarray) -> np.ndarray:
+        """(M, T, 3) history coherence (:func:`history_coherence_from_squared`) -> the
+        (M, T, C) terms of the coherence branch's element layer that depend on the track
+        alone, its bias included: computed once per history, not once per pair."""
+        weight, bias = self.coherence_branch.element
+        part = coherence.reshape(-1, coherence.shape[-1]) @ weight[1:]
+        part += bias
+        return part.reshape(*coherence.shape[:-1], -1)
+
     def pair_doas(self, p: np.ndarray, agents: np.ndarray,
                   evidence: np.ndarray | None = None,
-                  elements: np.ndarray | None = None) -> np.ndarray:
+                  elements: "np.ndarray | CoherenceInputs | None" = None) -> np.ndarray:
         """MS-DoAS of paired (P, H) projections, (P, hidden) agents and, for the evidence
         contrasts, their (P, T + 3) evidence (:func:`evidence_from_distances`) and, for the
-        coherence one, their (P, T, 4) elements (:func:`coherence_from_squared`)."""
+        coherence one, their (P, T, 4) elements (:func:`coherence_from_squared`) or the
+        same as :class:`CoherenceInputs`."""
         blocks = self.blocks
         if self.arch.contrast == "concat":
             return _logistic(p @ blocks["wp"] + agents @ blocks["wa"] + float(blocks["b_out"]))
@@ -136,11 +157,14 @@ class HeadInference:
         if self.arch.uses_evidence:
             if evidence is None:
                 raise ValueError("the evidence contrast needs each pair's evidence")
-            logit += _logit_difference(self.evidence_layers, evidence)
+            logit += self.evidence_branch.logit(evidence)
         if self.arch.uses_coherence:
             if elements is None:
                 raise ValueError("the coherence contrast needs each pair's coherence elements")
-            logit += _coherence_logit(self.coherence_layers, elements)
+            if not isinstance(elements, CoherenceInputs):
+                elements = CoherenceInputs(elements[..., 0],
+                                           self.coherence_track_part(elements[..., 1:]))
+            logit += self.coherence_branch.logit(elements)
         return _logistic(logit)
 
     def doas_matrix(self, p: np.ndarray, agents: np.ndarray,
@@ -245,23 +269,78 @@ def _relu_layers(name: str, *stacks) -> dict[str, np.ndarray]:
             for k, layer in enumerate(linear) for part in ("weight", "bias")}
 
 
-def _logit_difference(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray
-                      ) -> np.ndarray:
-    """Z1 - Z0 of a ReLU MLP whose last layer gives the two logits."""
-    for weight, bias in layers[:-1]:
-        x = np.maximum(x @ weight + bias, 0.0)
-    weight, bias = layers[-1]
-    return x @ (weight[:, 1] - weight[:, 0]) + (bias[1] - bias[0])
+class ZeroBuffer:
+    """Zeros to take ReLUs against, grown as needed: NumPy's maximum of two arrays is
+    several times faster than its maximum with a scalar."""
+
+    def __init__(self) -> None:
+        self.zeros = np.zeros(0, np.float32)
+
+    def relu(self, x: np.ndarray) -> np.ndarray:
+        """``x`` (C-contiguous float32) clipped at zero, in place."""
+        if self.zeros.size < x.size:
+            self.zeros = np.zeros(max(x.size, 2 * self.zeros.size), np.float32)
+        return np.maximum(x, self.zeros[:x.size].reshape(x.shape), out=x)
 
 
-def _coherence_logit(layers: list[tuple[np.ndarray, np.ndarray]], elements: np.ndarray
-                     ) -> np.ndarray:
-    """Z1 - Z0 of the coherence branch: the two element layers on every (pair, element),
-    mean and max over the elements, then the layers after (``MSDoASHead.coherence_logits``)."""
-    each = elements
-    for weight, bias in layers[:2]:
-        each = np.maximum(each @ weight + bias, 0.0)
-    return _logit_difference(layers[2:], np.concatenate([each.mean(1), each.max(1)], axis=1))
+class LogitMLP:
+    """Z1 - Z0 of a ReLU MLP whose last layer gives the two logits, that layer's two
+    columns differenced once."""
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]],
+                 zeros: ZeroBuffer | None = None) -> None:
+        self.hidden = layers[:-1]
+        weight, bias = layers[-1]
+        self.weight = (weight[:, 1] - weight[:, 0]).copy()
+        self.bias = float(bias[1] - bias[0])
+        self.zeros = zeros or ZeroBuffer()
+
+    def logit(self, x: np.ndarray) -> np.ndarray:
+        for weight, bias in self.hidden:
+            x = x @ weight
+            x += bias
+            self.zeros.relu(x)
+        return x @ self.weight + self.bias
+
+
+class CoherenceBranch:
+    """The coherence branch's Z1 - Z0 (``MSDoASHead.coherence_logits``): two layers on
+    every (pair, element), mean and max over the T elements, then a :class:`LogitMLP`.
+    The elements are laid out element-major, (T, P, C), so that the pooling adds and
+    compares whole (P, C) slabs; the first layer is each element's distance times its
+    weights plus its track's terms (:meth:`HeadInference.coherence_track_part`)."""
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        self.element, self.second = layers[0], layers[1]
+        self.width = self.element[1].shape[0]
+        self.zeros = ZeroBuffer()
+        self.pooled_mlp = LogitMLP(layers[2:], self.zeros)
+        self.second_bias = np.zeros(0, np.float32)  # the second bias tiled over elements
+
+    def logit(self, inputs: CoherenceInputs) -> np.ndarray:
+        pairs, length = inputs.distance.shape
+        each = np.empty((length, pairs, self.width), np.float32)
+        np.multiply(inputs.distance.T[..., None], self.element[0][0], out=each)
+        each += inputs.track_part.transpose(1, 0, 2)
+        self.zeros.relu(each)
+        second = each.reshape(length * pairs, self.width) @ self.second[0]
+        second += self._tiled_bias(second.size).reshape(second.shape)
+        self.zeros.relu(second)
+        second = second.reshape(length, pairs, -1)
+        width = second.shape[2]
+        pooled = np.empty((pairs, 2 * width), np.float32)
+        np.add.reduce(second, axis=0, out=pooled[:, :width])
+        pooled[:, :width] /= length
+        np.maximum.reduce(second, axis=0, out=pooled[:, width:])
+        return self.pooled_mlp.logit(pooled)
+
+    def _tiled_bias(self, size: int) -> np.ndarray:
+        """The second layer's bias repeated over ``size`` values: adding an array of the
+        same shape is faster than broadcasting a row."""
+        if self.second_bias.size < size:
+            rows = max(size, 2 * self.second_bias.size) // self.second[1].size
+            self.second_bias = np.tile(self.second[1], rows)
+        return self.second_bias[:size]
 
 
 def _logistic(z: np.ndarray) -> np.ndarray:
