@@ -212,14 +212,14 @@ class MultiShot(MotionOnly):
         if not feasible.size:
             return similarity
         memory = self.memory
-        needed = feasible.any(axis=1)
+        needed = np.logical_or.reduce(feasible, axis=1)
         mature = needed & (memory.observed >= self.memory_length)
-        young = np.flatnonzero(needed & ~mature)
+        young = np.flatnonzero(needed ^ mature)
         if len(young):
             similarity[young] = single_shot_doas_matrix(memory.latest[young],
                                                         self.features[high])
-        if mature.any():
-            agent = np.flatnonzero(mature)
+        agent = np.flatnonzero(mature)
+        if len(agent):
             pair_rows, pair_cols = np.nonzero(feasible[agent])
             tracks, dets = agent[pair_rows], high[pair_cols]
             distance = None

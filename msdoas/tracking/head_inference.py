@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+from scipy.special import expit
 
 from msdoas.atomic import atomic_path
 from msdoas.errors import MsdoasError
@@ -70,11 +71,17 @@ class HeadInference:
         if self.arch.uses_lstm:
             self._lstm(weights.arrays)
         if self.arch.uses_evidence:  # the evidence branch's layers, its logits added
-            self.evidence_branch = LogitMLP(weights.layers("evidence"))
+            self.evidence_branch = LogitMLP.from_layers(weights.layers("evidence"))
         self.coherence_width = 0
         if self.arch.uses_coherence:
             self.coherence_branch = CoherenceBranch(weights.layers("coherence"))
             self.coherence_width = self.coherence_branch.width
+        self.distance_sets = None  # both distance branches after pooling, in one pass
+        if (self.arch.uses_evidence and self.arch.uses_coherence
+                and len(self.evidence_branch.hidden)
+                == len(self.coherence_branch.pooled_mlp.hidden)):
+            self.distance_sets = LogitMLP.side_by_side(self.evidence_branch,
+                                                       self.coherence_branch.pooled_mlp)
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def _lstm(self, arrays: dict[str, np.ndarray]) -> None:
@@ -154,16 +161,21 @@ class HeadInference:
         if self.arch.contrast == "concat":
             return _logistic(p @ blocks["wp"] + agents @ blocks["wa"] + float(blocks["b_out"]))
         logit = _interaction_logit(blocks, p, agents) if self.interaction else np.zeros(len(p))
-        if self.arch.uses_evidence:
-            if evidence is None:
-                raise ValueError("the evidence contrast needs each pair's evidence")
-            logit += self.evidence_branch.logit(evidence)
+        if self.arch.uses_evidence and evidence is None:
+            raise ValueError("the evidence contrast needs each pair's evidence")
         if self.arch.uses_coherence:
             if elements is None:
                 raise ValueError("the coherence contrast needs each pair's coherence elements")
             if not isinstance(elements, CoherenceInputs):
                 elements = CoherenceInputs(elements[..., 0],
                                            self.coherence_track_part(elements[..., 1:]))
+        if self.distance_sets is not None:
+            logit += self.distance_sets.logit(np.concatenate(
+                [evidence, self.coherence_branch.pooled(elements)], axis=1))
+            return _logistic(logit)
+        if self.arch.uses_evidence:
+            logit += self.evidence_branch.logit(evidence)
+        if self.arch.uses_coherence:
             logit += self.coherence_branch.logit(elements)
         return _logistic(logit)
 
@@ -287,13 +299,31 @@ class LogitMLP:
     """Z1 - Z0 of a ReLU MLP whose last layer gives the two logits, that layer's two
     columns differenced once."""
 
-    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]],
-                 zeros: ZeroBuffer | None = None) -> None:
-        self.hidden = layers[:-1]
-        weight, bias = layers[-1]
-        self.weight = (weight[:, 1] - weight[:, 0]).copy()
-        self.bias = float(bias[1] - bias[0])
+    def __init__(self, hidden: list[tuple[np.ndarray, np.ndarray]], weight: np.ndarray,
+                 bias: float, zeros: ZeroBuffer | None = None) -> None:
+        self.hidden, self.weight, self.bias = hidden, weight, bias
         self.zeros = zeros or ZeroBuffer()
+
+    @classmethod
+    def from_layers(cls, layers: list[tuple[np.ndarray, np.ndarray]],
+                    zeros: ZeroBuffer | None = None) -> "LogitMLP":
+        weight, bias = layers[-1]
+        return cls(layers[:-1], (weight[:, 1] - weight[:, 0]).copy(),
+                   float(bias[1] - bias[0]), zeros)
+
+    @classmethod
+    def side_by_side(cls, first: "LogitMLP", second: "LogitMLP") -> "LogitMLP":
+        """One MLP whose logit of [a, b] is ``first``'s of a plus ``second``'s of b (its
+        layers block-diagonal): one pass over the pairs instead of two."""
+        hidden = []
+        for (w1, b1), (w2, b2) in zip(first.hidden, second.hidden, strict=True):
+            weight = np.zeros((w1.shape[0] + w2.shape[0], w1.shape[1] + w2.shape[1]),
+                              np.float32)
+            weight[:w1.shape[0], :w1.shape[1]] = w1
+            weight[w1.shape[0]:, w1.shape[1]:] = w2
+            hidden.append((weight, np.concatenate([b1, b2])))
+        return cls(hidden, np.concatenate([first.weight, second.weight]),
+                   first.bias + second.bias, second.zeros)
 
     def logit(self, x: np.ndarray) -> np.ndarray:
         for weight, bias in self.hidden:
@@ -314,10 +344,11 @@ class CoherenceBranch:
         self.element, self.second = layers[0], layers[1]
         self.width = self.element[1].shape[0]
         self.zeros = ZeroBuffer()
-        self.pooled_mlp = LogitMLP(layers[2:], self.zeros)
+        self.pooled_mlp = LogitMLP.from_layers(layers[2:], self.zeros)
         self.second_bias = np.zeros(0, np.float32)  # the second bias tiled over elements
 
-    def logit(self, inputs: CoherenceInputs) -> np.ndarray:
+    def pooled(self, inputs: CoherenceInputs) -> np.ndarray:
+        """(P, 2 W) mean and max over the elements of the second layer's outputs."""
         pairs, length = inputs.distance.shape
         each = np.empty((length, pairs, self.width), np.float32)
         np.multiply(inputs.distance.T[..., None], self.element[0][0], out=each)
@@ -332,7 +363,10 @@ class CoherenceBranch:
         np.add.reduce(second, axis=0, out=pooled[:, :width])
         pooled[:, :width] /= length
         np.maximum.reduce(second, axis=0, out=pooled[:, width:])
-        return self.pooled_mlp.logit(pooled)
+        return pooled
+
+    def logit(self, inputs: CoherenceInputs) -> np.ndarray:
+        return self.pooled_mlp.logit(self.pooled(inputs))
 
     def _tiled_bias(self, size: int) -> np.ndarray:
         """The second layer's bias repeated over ``size`` values: adding an array of the
@@ -346,4 +380,4 @@ class CoherenceBranch:
 def _logistic(z: np.ndarray) -> np.ndarray:
     """The two-way softmax's match probability from its logit difference, in fp64 (no
     overflow for any fp32 logit)."""
-    return 1.0 / (1.0 + np.exp(-np.asarray(z, np.float64)))
+    return expit(np.asarray(z, np.float64))

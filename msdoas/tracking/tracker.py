@@ -139,10 +139,13 @@ class Tracker:
         return self.state.reported(s, self.coasting.pays(s), self.frame_size)
 
     def _similarity(self, feasible: np.ndarray, high: np.ndarray) -> np.ndarray:
-        """The strategy's DoAS, on the sequence's own scale where ``appearance_scale``
-        says so (msdoas.tracking.calibration)."""
+        """The strategy's DoAS of the ``feasible`` pairs (no other entry is read), on the
+        sequence's own scale where ``appearance_scale`` says so
+        (msdoas.tracking.calibration)."""
         similarity = self.appearance.similarity(feasible, high)
-        return similarity if self.scale is None else self.scale.apply(similarity)
+        if self.scale is not None:
+            similarity[feasible] = self.scale.apply(similarity[feasible])
+        return similarity
 
     def _hit(self, rows: np.ndarray, dets: np.ndarray, measured: np.ndarray,
              projected_cov: np.ndarray, scores: np.ndarray, boxes: np.ndarray) -> None:
