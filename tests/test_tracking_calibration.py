@@ -53,3 +53,22 @@ def test_the_tracker_rescales_only_when_asked_and_only_with_features():
     assert Tracker(TrackerSettings(), "motion").scale is None
     with pytest.raises(ValueError, match="appearance_scale"):
         TrackerSettings(appearance_scale="median")
+
+
+def test_the_tracker_rescales_the_doas_of_the_scored_pairs():
+    """The tracker's DoAS of the pairs it scores is the strategy's, rescaled by the
+    sequence's scale (the other entries are never read, so they are left as they are)."""
+    rng = np.random.default_rng(2)
+    tracker = Tracker(TrackerSettings(), "ssdoas")
+    tracker.appearance.begin_frame(_frame(rng, 4, 0.08))
+    tracker.appearance.born(np.arange(4))
+    for _ in range(10):
+        tracker.scale.observe(_frame(rng, 8, 0.08))
+    assert tracker.scale.factor() != 1.0
+    tracker.appearance.begin_frame(_frame(rng, 3, 0.08))
+    scored = np.zeros((4, 3), bool)
+    scored[[0, 2, 3], [1, 1, 0]] = True
+    raw = tracker.appearance.similarity(scored, np.arange(3))
+    got = tracker._similarity(scored, np.arange(3))
+    np.testing.assert_array_equal(got[scored], tracker.scale.apply(raw[scored]))
+    assert not np.allclose(got[scored], raw[scored])
