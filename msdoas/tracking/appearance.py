@@ -30,8 +30,6 @@ from msdoas.tracking.state import RowArrays
 from msdoas.tracking.variants import MOTION, MULTI_SHOT, NEEDS, SINGLE_SHOT, needs_of, strategy_of
 
 
-NO_ROWS = np.zeros(0, np.intp)
-NO_ROWS.flags.writeable = False
 VECTOR_PRODUCTS = 3  # a track's ring distances: vector products up to this many queries
 
 
@@ -151,28 +149,29 @@ class ScoredPairs:
     """The (track, detection) pairs scored in this frame and their tanh distances to the
     track's ring, in slot order: a matched pair's distances are its new slot's ring
     distances (the slot it replaces set to zero), so a hit of a scored track costs no
-    second product."""
+    second product. A frame scores a few pairs to a hundred: a dict finds them faster
+    than an (A, N) index table is filled."""
 
     def __init__(self) -> None:
-        self.index: np.ndarray | None = None  # (A, N) each pair's row in distance, or -1
+        self.rows: dict[tuple[int, int], int] = {}  # (track, detection) -> row of distance
         self.distance: list[np.ndarray] = []
-        self.count = 0
+        self.count = 0  # rows of distance (a pair scored again takes its new row)
 
-    def add(self, tracks: np.ndarray, dets: np.ndarray, distance: np.ndarray,
-            track_count: int, detection_count: int) -> None:
-        """Pairs (tracks, dets) of a frame with these counts of tracks and detections."""
-        if self.index is None:
-            self.index = np.full((track_count, detection_count), -1, np.intp)
-        self.index[tracks, dets] = np.arange(self.count, self.count + len(tracks))
+    def add(self, tracks: np.ndarray, dets: np.ndarray, distance: np.ndarray) -> None:
+        """Pairs (tracks, dets) and their (P, T) distances."""
+        self.rows.update(zip(zip(tracks.tolist(), dets.tolist()),
+                             range(self.count, self.count + len(tracks))))
         self.count += len(tracks)
         self.distance.append(distance)
 
     def find(self, rows: np.ndarray, dets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R,) bool: which of the pairs (rows, dets) were scored; and their (found, T)
         tanh distances (copies)."""
-        if self.index is None:
+        if not self.rows:
             return np.zeros(len(rows), bool), np.zeros((0, 0), np.float32)
-        where = self.index[rows, dets]
+        lookup = self.rows.get
+        where = np.array([lookup(pair, -1) for pair in zip(rows.tolist(), dets.tolist())],
+                         np.intp)
         found = where >= 0
         distance = (self.distance[0] if len(self.distance) == 1
                     else np.concatenate(self.distance))
@@ -225,11 +224,9 @@ class MultiShot(MotionOnly):
             distance = None
             if self.evidence:
                 distance = tanh_distance(ring_distances(
-                    memory, agent, tracks, self.features[dets], self.norms[dets],
-                    self.coherence))
+                    memory, agent, tracks, self.features, dets, self.norms, self.coherence))
                 if self.coherence:
-                    self.scored.add(tracks, dets, distance, memory.stale.shape[0],
-                                    len(self.features))
+                    self.scored.add(tracks, dets, distance)
             self._encode_stale(agent)
             similarity[tracks, pair_cols] = self.scorer.pair_doas(
                 self.encoded[dets], memory.agent[tracks], *self._evidence(tracks, distance))
@@ -306,47 +303,52 @@ def _recent_first(newest: np.ndarray, length: int, count: int | None = None) -> 
 
 
 def ring_distances(memory: AgentMemory, agent: np.ndarray, tracks: np.ndarray,
-                   queries: np.ndarray, norms: np.ndarray, coherence: bool) -> np.ndarray:
-    """(P, T) squared distances of each pair's (P, D) detection ``queries`` to its track's
-    ring, in slot order (``tracks`` sorted); with ``coherence``, the stale ``within`` rows
-    of the ``agent`` tracks rewritten from the same product (each track's ring read once)."""
-    pairs = len(tracks)
-    stale_rows, stale_slots = (np.nonzero(memory.stale[agent]) if coherence
-                               else (NO_ROWS, NO_ROWS))
+                   features: np.ndarray, dets: np.ndarray, norms: np.ndarray,
+                   coherence: bool) -> np.ndarray:
+    """(P, T) squared distances of each pair's detection (row ``dets`` of the frame's
+    (N, D) ``features``, of squared norms ``norms``) to its track's ring, in slot order
+    (``tracks`` sorted); with ``coherence``, the stale ``within`` rows of the ``agent``
+    tracks rewritten first."""
+    if coherence:
+        rewrite_stale_rows(memory, agent)
+    return ring_squared(memory, tracks, features, dets, norms)
+
+
+def rewrite_stale_rows(memory: AgentMemory, agent: np.ndarray) -> None:
+    """The ``within`` rows of the ``agent`` tracks' stale slots, from their rings."""
+    stale_rows, slots = np.nonzero(memory.stale[agent])
     if not len(stale_rows):
-        return ring_squared(memory, tracks, queries, norms)
-    stale_tracks = agent[stale_rows]
-    tracks = np.concatenate([tracks, stale_tracks])
-    queries = np.concatenate([queries, memory.raw[stale_tracks, stale_slots]])
-    norms = np.concatenate([norms, memory.raw_norm[stale_tracks, stale_slots]])
-    order = np.argsort(tracks, kind="stable")
-    squared = np.empty((len(tracks), memory.raw.shape[1]), np.float32)
-    squared[order] = ring_squared(memory, tracks[order], queries[order], norms[order])
-    rewrite_ring_rows(memory, stale_tracks, stale_slots, tanh_distance(squared[pairs:]))
+        return
+    tracks = agent[stale_rows]
+    length, width = memory.raw.shape[1:]
+    squared = ring_squared(memory, tracks, memory.raw.reshape(-1, width),
+                           tracks * length + slots, memory.raw_norm.reshape(-1))
+    rewrite_ring_rows(memory, tracks, slots, tanh_distance(squared))
     memory.stale[agent] = False
-    return squared[:pairs]
 
 
 def ring_squared(memory: AgentMemory, tracks: np.ndarray, queries: np.ndarray,
-                 norms: np.ndarray) -> np.ndarray:
-    """(Q, T) squared distances ||x||^2 + ||q||^2 - 2 x.q of each (Q, D) query to its
-    track's ring, in slot order; ``tracks`` sorted, so each track's queries are multiplied
-    with its ring in place (no gathered or padded copy of the rings: at a hundred tracks
-    those copies cost more than the products): one (T, D) x (D,) product per query for
-    up to :data:`VECTOR_PRODUCTS` queries (BLAS's small matrix products cost as much as
-    three vector ones), one matrix product for more."""
+                 rows: np.ndarray, norms: np.ndarray) -> np.ndarray:
+    """(Q, T) squared distances ||x||^2 + ||q||^2 - 2 x.q of each query (row ``rows[k]``
+    of ``queries``, its squared norm ``norms[rows[k]]``) to the ring of ``tracks[k]``, in
+    slot order. ``tracks`` sorted, so each track's queries are multiplied with its ring in
+    place, with no gathered copy of rings or queries (at a hundred tracks the copies cost
+    more than the products): one (T, D) x (D,) product per query for up to
+    :data:`VECTOR_PRODUCTS` queries (BLAS's small matrix products cost as much as three
+    vector ones), one matrix product for more."""
     dots = np.empty((len(tracks), memory.raw.shape[1]), np.float32)
     raw = memory.raw
+    row_list = rows.tolist()
     for track, start, stop in _runs(tracks):
         ring = raw[track]
         if stop - start > VECTOR_PRODUCTS:
-            np.matmul(queries[start:stop], ring.T, out=dots[start:stop])
+            np.matmul(queries[rows[start:stop]], ring.T, out=dots[start:stop])
             continue
         for query in range(start, stop):
-            np.dot(ring, queries[query], out=dots[query])
+            np.dot(ring, queries[row_list[query]], out=dots[query])
     dots *= -2.0
     dots += memory.raw_norm[tracks]
-    dots += norms[:, None]
+    dots += norms[rows][:, None]
     return dots
 
 
