@@ -102,13 +102,13 @@ class AgentMemory(RowArrays):
     projected twice (for a bf16 LSTM, as bf16 bit patterns, see
     :meth:`HeadInference.history_entries`). ``latest`` is read for young tracks only, so it
     is not updated once a track is mature. ``within`` keeps the tanh distances 1 - DoAS
-    between the ring's slots; a hit only marks its slot ``stale``, and the slot's row and column
-    are rewritten when the track is next scored, in the same product as that frame's pair
-    distances (most matches are settled by motion and never scored: no ring is read for
-    them). ``agent`` (the LSTM's F(a)) and ``coherence`` (the coherence branch's first layer
-    on each element's agreement with the rest of the history,
-    :meth:`HeadInference.coherence_track_part`) are kept while ``agent_fresh``: an unmatched track keeps its
-    history, so neither is computed again.
+    between the ring's slots. A hit of a pair scored this frame writes its slot's row and
+    column from the pair's distances; any other hit only marks its slot ``stale``, rewritten
+    when the track is next scored (most matches are settled by motion and never scored: no
+    ring is read for them). ``agent`` (the LSTM's F(a)) and ``coherence`` (the coherence
+    branch's first-layer terms of each element's agreement with the rest of the history,
+    :meth:`HeadInference.coherence_track_part`) are kept while ``agent_fresh``: an
+    unmatched track keeps its history, so neither is computed again.
     """
 
     latest: np.ndarray  # (A, D) float32 latest features (young tracks)
