@@ -57,12 +57,24 @@ def history_coherence_from_squared(within: np.ndarray) -> np.ndarray:
     (A, T, 3): each element's mean and least tanh(d^2 / 2) to the other elements, and its
     recency i / T, as :func:`msdoas.head.inputs.history_coherence` computes them in training."""
     count, T = within.shape[:2]
-    distance = tanh_distance(within)
-    others = ~np.eye(T, dtype=bool)
-    mean = (distance * others).sum(-1) / (T - 1)
-    least = np.where(others, distance, np.inf).min(-1)
     recency = np.broadcast_to(np.arange(T, dtype=np.float32) / T, (count, T))
-    return np.stack([mean, least, recency], -1).astype(np.float32)
+    return coherence_from_distances(tanh_distance(within), recency)
+
+
+def coherence_from_distances(distance: np.ndarray, recency: np.ndarray) -> np.ndarray:
+    """(A, T, T) tanh distances between the elements of each history (overwritten: its
+    diagonal is used as scratch) and their (A, T) recency -> (A, T, 3): each element's
+    mean and least distance to the other elements, and its recency."""
+    count, T = distance.shape[:2]
+    coherence = np.empty((count, T, 3), np.float32)
+    diagonal = np.arange(T)
+    distance[:, diagonal, diagonal] = 0.0
+    np.add.reduce(distance, axis=2, out=coherence[..., 0])
+    coherence[..., 0] /= T - 1
+    distance[:, diagonal, diagonal] = np.inf
+    np.minimum.reduce(distance, axis=2, out=coherence[..., 1])
+    coherence[..., 2] = recency
+    return coherence
 
 
 def coherence_from_squared(squared: np.ndarray, coherence: np.ndarray) -> np.ndarray:

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msdoas.doas import (ORDERED_EVIDENCE, evidence_from_parts, single_shot_doas_matrix,
-                         tanh_distance)
+from msdoas.doas import (ORDERED_EVIDENCE, coherence_from_distances, evidence_from_parts,
+                         single_shot_doas_matrix, tanh_distance)
 from msdoas.tracking.head_inference import CoherenceInputs, HeadInference
 from msdoas.tracking.state import RowArrays
 from msdoas.tracking.variants import MOTION, MULTI_SHOT, NEEDS, SINGLE_SHOT, needs_of, strategy_of
@@ -370,18 +370,11 @@ def rewrite_ring_rows(memory: AgentMemory, tracks: np.ndarray, slots: np.ndarray
 
 def ring_coherence(memory: AgentMemory, rows: np.ndarray) -> np.ndarray:
     """(M, T, 3) history coherence of ``rows`` from their ring distances, in slot order:
-    :func:`msdoas.doas.history_coherence_from_squared` of each ring (each element's mean
-    and least distance to the others, the diagonal being zero) with each slot's recency."""
+    :func:`msdoas.doas.history_coherence_from_squared` of each ring, each slot with its
+    recency."""
     length = memory.within.shape[1]
-    distance = memory.within[rows]
-    coherence = np.empty((len(rows), length, 3), np.float32)
-    np.add.reduce(distance, axis=2, out=coherence[..., 0])
-    coherence[..., 0] /= length - 1
-    distance.reshape(len(rows), -1)[:, ::length + 1] = np.inf  # the diagonal
-    np.minimum.reduce(distance, axis=2, out=coherence[..., 1])
-    coherence[..., 2] = _recent_first(memory.newest[rows], length)
-    coherence[..., 2] /= length
-    return coherence
+    recency = _recent_first(memory.newest[rows], length).astype(np.float32) / length
+    return coherence_from_distances(memory.within[rows], recency)
 
 
 STRATEGIES = {MULTI_SHOT: MultiShot, SINGLE_SHOT: SingleShot, MOTION: MotionOnly}

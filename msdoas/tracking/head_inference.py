@@ -70,18 +70,8 @@ class HeadInference:
         self.lstm_weights, self.hidden_size = None, 0
         if self.arch.uses_lstm:
             self._lstm(weights.arrays)
-        if self.arch.uses_evidence:  # the evidence branch's layers, its logits added
-            self.evidence_branch = LogitMLP.from_layers(weights.layers("evidence"))
-        self.coherence_width = 0
-        if self.arch.uses_coherence:
-            self.coherence_branch = CoherenceBranch(weights.layers("coherence"))
-            self.coherence_width = self.coherence_branch.width
-        self.distance_sets = None  # both distance branches after pooling, in one pass
-        if (self.arch.uses_evidence and self.arch.uses_coherence
-                and len(self.evidence_branch.hidden)
-                == len(self.coherence_branch.pooled_mlp.hidden)):
-            self.distance_sets = LogitMLP.side_by_side(self.evidence_branch,
-                                                       self.coherence_branch.pooled_mlp)
+        self.distances = DistanceBranches(weights)
+        self.coherence_width = self.distances.coherence_width
         self._zero_state: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def _lstm(self, arrays: dict[str, np.ndarray]) -> None:
@@ -142,13 +132,9 @@ class HeadInference:
             return hidden[0, :count].float().numpy()
 
     def coherence_track_part(self, coherence: np.ndarray) -> np.ndarray:
-        """(M, T, 3) history coherence (:func:`history_coherence_from_squared`) -> the
-        (M, T, C) terms of the coherence branch's element layer that depend on the track
-        alone, its bias included: computed once per history, not once per pair."""
-        weight, bias = self.coherence_branch.element
-        part = coherence.reshape(-1, coherence.shape[-1]) @ weight[1:]
-        part += bias
-        return part.reshape(*coherence.shape[:-1], -1)
+        """(M, T, 3) history coherence -> the coherence branch's (M, T, C) track terms
+        (:meth:`CoherenceBranch.track_part`)."""
+        return self.distances.coherence.track_part(coherence)
 
     def pair_doas(self, p: np.ndarray, agents: np.ndarray,
                   evidence: np.ndarray | None = None,
@@ -161,22 +147,8 @@ class HeadInference:
         if self.arch.contrast == "concat":
             return _logistic(p @ blocks["wp"] + agents @ blocks["wa"] + float(blocks["b_out"]))
         logit = _interaction_logit(blocks, p, agents) if self.interaction else np.zeros(len(p))
-        if self.arch.uses_evidence and evidence is None:
-            raise ValueError("the evidence contrast needs each pair's evidence")
-        if self.arch.uses_coherence:
-            if elements is None:
-                raise ValueError("the coherence contrast needs each pair's coherence elements")
-            if not isinstance(elements, CoherenceInputs):
-                elements = CoherenceInputs(elements[..., 0],
-                                           self.coherence_track_part(elements[..., 1:]))
-        if self.distance_sets is not None:
-            logit += self.distance_sets.logit(np.concatenate(
-                [evidence, self.coherence_branch.pooled(elements)], axis=1))
-            return _logistic(logit)
-        if self.arch.uses_evidence:
-            logit += self.evidence_branch.logit(evidence)
-        if self.arch.uses_coherence:
-            logit += self.coherence_branch.logit(elements)
+        if self.arch.uses_evidence or self.arch.uses_coherence:
+            logit += self.distances.logit(evidence, elements)
         return _logistic(logit)
 
     def doas_matrix(self, p: np.ndarray, agents: np.ndarray,
@@ -338,7 +310,7 @@ class CoherenceBranch:
     every (pair, element), mean and max over the T elements, then a :class:`LogitMLP`.
     The elements are laid out element-major, (T, P, C), so that the pooling adds and
     compares whole (P, C) slabs; the first layer is each element's distance times its
-    weights plus its track's terms (:meth:`HeadInference.coherence_track_part`)."""
+    weights plus its track's terms (:meth:`track_part`)."""
 
     def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]]) -> None:
         self.element, self.second = layers[0], layers[1]
@@ -368,6 +340,15 @@ class CoherenceBranch:
     def logit(self, inputs: CoherenceInputs) -> np.ndarray:
         return self.pooled_mlp.logit(self.pooled(inputs))
 
+    def track_part(self, coherence: np.ndarray) -> np.ndarray:
+        """(M, T, 3) history coherence (:func:`msdoas.doas.history_coherence_from_squared`)
+        -> the (M, T, C) terms of the element layer that depend on the track alone, its
+        bias included: computed once per history, not once per pair."""
+        weight, bias = self.element
+        part = coherence.reshape(-1, coherence.shape[-1]) @ weight[1:]
+        part += bias
+        return part.reshape(*coherence.shape[:-1], -1)
+
     def _tiled_bias(self, size: int) -> np.ndarray:
         """The second layer's bias repeated over ``size`` values: adding an array of the
         same shape is faster than broadcasting a row."""
@@ -375,6 +356,40 @@ class CoherenceBranch:
             rows = max(size, 2 * self.second_bias.size) // self.second[1].size
             self.second_bias = np.tile(self.second[1], rows)
         return self.second_bias[:size]
+
+
+class DistanceBranches:
+    """The head's distance branches at tracking time, their logits summed: the evidence MLP
+    and the coherence set branch, either absent where the contrast has none. With both,
+    their layers after the pooling run as one block-diagonal pass."""
+
+    def __init__(self, weights: HeadWeights) -> None:
+        arch = weights.arch
+        self.evidence = (LogitMLP.from_layers(weights.layers("evidence"))
+                         if arch.uses_evidence else None)
+        self.coherence = (CoherenceBranch(weights.layers("coherence"))
+                          if arch.uses_coherence else None)
+        self.coherence_width = self.coherence.width if self.coherence else 0
+        self.joint = (LogitMLP.side_by_side(self.evidence, self.coherence.pooled_mlp)
+                      if self.evidence and self.coherence else None)
+
+    def logit(self, evidence: np.ndarray | None,
+              elements: "np.ndarray | CoherenceInputs | None") -> np.ndarray:
+        """Z1 - Z0 of the pairs' (P, T + 3) ``evidence`` and coherence ``elements``, (P, T, 4)
+        or as :class:`CoherenceInputs` (each None where its branch is absent)."""
+        if self.evidence and evidence is None:
+            raise ValueError("the evidence contrast needs each pair's evidence")
+        if self.coherence:
+            if elements is None:
+                raise ValueError("the coherence contrast needs each pair's coherence elements")
+            if not isinstance(elements, CoherenceInputs):
+                elements = CoherenceInputs(elements[..., 0],
+                                           self.coherence.track_part(elements[..., 1:]))
+        if self.joint:
+            return self.joint.logit(np.concatenate(
+                [evidence, self.coherence.pooled(elements)], axis=1))
+        return (self.evidence.logit(evidence) if self.evidence
+                else self.coherence.logit(elements))
 
 
 def _logistic(z: np.ndarray) -> np.ndarray:
