@@ -26,8 +26,13 @@ def single_shot_doas_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     matrix product (||a||^2 + ||b||^2 - 2 a.b) instead of an (A, N, D) difference."""
     a = np.asarray(a, np.float32)
     b = np.asarray(b, np.float32)
-    d = np.square(a).sum(1)[:, None] + np.square(b).sum(1)[None, :] - 2.0 * (a @ b.T)
+    d = squared_norms(a)[:, None] + squared_norms(b)[None, :] - 2.0 * (a @ b.T)
     return 1.0 - np.tanh(np.maximum(d, 0.0) / 2.0)
+
+
+def squared_norms(rows: np.ndarray) -> np.ndarray:
+    """(N,) squared norms of the rows of an (N, D) array (one pass, no squared copy)."""
+    return np.vecdot(rows, rows)
 
 
 def tanh_distance(squared: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ import torch
 from msdoas.doas import history_coherence_from_squared, single_shot_doas_matrix
 from msdoas.head.model import HeadArch, MSDoASHead
 from msdoas.tracking.appearance import (STRATEGIES, MotionOnly, MultiShot, SingleShot,
-                                        make_appearance, ring_coherence)
+                                        make_appearance)
 from msdoas.tracking.head_inference import HeadInference
 from msdoas.tracking.run import track_detections
 from msdoas.tracking.settings import TrackerSettings
@@ -265,17 +265,20 @@ def test_a_scored_hit_writes_its_ring_row_from_the_pair_distances():
     assert strategy.memory.stale.sum() == 1 and strategy.memory.stale[0].any()
 
 
-def test_ring_coherence_is_the_history_coherence_in_slot_order():
-    """The coherence kept per ring slot equals the training inputs' history coherence of
-    the same features read most recent first (the ring is a rotation of the history)."""
+def test_ring_track_terms_are_those_of_the_history_coherence_in_slot_order():
+    """The coherence branch's track terms kept per ring slot equal the element layer's
+    terms of the training inputs' history coherence of the same features read most recent
+    first (the ring is a rotation of the history)."""
     strategy, _ = _ring_strategy(6, memory=5)
     memory = strategy.memory
-    rows = np.arange(3)
-    got = ring_coherence(memory, rows)
+    assert memory.agent_fresh.all()
+    branch = strategy.scorer.distances.coherence
     raw = memory.raw.astype(np.float64)
-    for row in rows:
+    for row in range(3):
         recent_first = (memory.newest[row] - np.arange(5)) % 5  # slots, newest first
         ring = raw[row, recent_first]
         squared = np.square(ring[:, None] - ring[None]).sum(-1)
-        want = history_coherence_from_squared(squared[None])[0]
-        np.testing.assert_allclose(got[row, recent_first], want, rtol=1e-4, atol=1e-5)
+        want = branch.track_part(
+            history_coherence_from_squared(squared[None]).astype(np.float32))[0]
+        np.testing.assert_allclose(memory.coherence[row, recent_first], want, rtol=1e-4,
+                                   atol=1e-5)

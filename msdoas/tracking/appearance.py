@@ -23,14 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msdoas.doas import (ORDERED_EVIDENCE, coherence_from_distances, evidence_from_parts,
-                         single_shot_doas_matrix, tanh_distance)
+from msdoas.doas import ORDERED_EVIDENCE, single_shot_doas_matrix, squared_norms
+from msdoas.tracking import kernels
 from msdoas.tracking.head_inference import CoherenceInputs, HeadInference
 from msdoas.tracking.state import RowArrays
 from msdoas.tracking.variants import MOTION, MULTI_SHOT, NEEDS, SINGLE_SHOT, needs_of, strategy_of
 
-
-VECTOR_PRODUCTS = 3  # a track's ring distances: vector products up to this many queries
 
 
 class MotionOnly:
@@ -107,7 +105,7 @@ class AgentMemory(RowArrays):
     when the track is next scored (most matches are settled by motion and never scored: no
     ring is read for them). ``agent`` (the LSTM's F(a)) and ``coherence`` (the coherence
     branch's first-layer terms of each element's agreement with the rest of the history,
-    :meth:`HeadInference.coherence_track_part`) are kept while ``agent_fresh``: an
+    :meth:`HeadInference.ring_track_terms`) are kept while ``agent_fresh``: an
     unmatched track keeps its history, so neither is computed again.
     """
 
@@ -146,36 +144,28 @@ class AgentMemory(RowArrays):
 
 
 class ScoredPairs:
-    """The (track, detection) pairs scored in this frame and their tanh distances to the
-    track's ring, in slot order: a matched pair's distances are its new slot's ring
-    distances (the slot it replaces set to zero), so a hit of a scored track costs no
-    second product. A frame scores a few pairs to a hundred: a dict finds them faster
-    than an (A, N) index table is filled."""
+    """The (track, detection) pairs scored in this frame and their (P, T) tanh distances
+    to the track's ring, in slot order: a matched pair's distances are its new slot's ring
+    distances (:func:`~msdoas.tracking.kernels.remember_rings`), so a hit of a scored
+    track costs no second product. A pair scored twice takes its latest distances."""
 
-    def __init__(self) -> None:
-        self.rows: dict[tuple[int, int], int] = {}  # (track, detection) -> row of distance
-        self.distance: list[np.ndarray] = []
-        self.count = 0  # rows of distance (a pair scored again takes its new row)
+    def __init__(self, length: int) -> None:
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.length = length
 
     def add(self, tracks: np.ndarray, dets: np.ndarray, distance: np.ndarray) -> None:
         """Pairs (tracks, dets) and their (P, T) distances."""
-        self.rows.update(zip(zip(tracks.tolist(), dets.tolist()),
-                             range(self.count, self.count + len(tracks))))
-        self.count += len(tracks)
-        self.distance.append(distance)
+        self.parts.append((tracks, dets, distance))
 
-    def find(self, rows: np.ndarray, dets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(R,) bool: which of the pairs (rows, dets) were scored; and their (found, T)
-        tanh distances (copies)."""
-        if not self.rows:
-            return np.zeros(len(rows), bool), np.zeros((0, 0), np.float32)
-        lookup = self.rows.get
-        where = np.array([lookup(pair, -1) for pair in zip(rows.tolist(), dets.tolist())],
-                         np.intp)
-        found = where >= 0
-        distance = (self.distance[0] if len(self.distance) == 1
-                    else np.concatenate(self.distance))
-        return found, distance[where[found]]
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The scored pairs' tracks, detections and distances, in the order scored."""
+        if not self.parts:
+            empty = np.zeros(0, np.int64)
+            return empty, empty, np.zeros((0, self.length), np.float32)
+        if len(self.parts) == 1:
+            return self.parts[0]
+        tracks, dets, distance = zip(*self.parts)
+        return np.concatenate(tracks), np.concatenate(dets), np.concatenate(distance)
 
 
 class MultiShot(MotionOnly):
@@ -199,12 +189,12 @@ class MultiShot(MotionOnly):
         """Project the frame's detections once, and round them once for the histories."""
         self.features = _feature_rows(features)
         self.encoded = self.entries = None
-        self.scored = ScoredPairs()
+        self.scored = ScoredPairs(self.memory_length)
         if len(self.features):
             self.encoded = self.scorer.project(self.features)
             self.entries = self.scorer.history_entries(self.encoded)
             if self.evidence:
-                self.norms = np.square(self.features).sum(axis=1)
+                self.norms = squared_norms(self.features)
 
     def similarity(self, feasible: np.ndarray, high: np.ndarray) -> np.ndarray:
         similarity = np.zeros(feasible.shape)
@@ -223,8 +213,8 @@ class MultiShot(MotionOnly):
             tracks, dets = agent[pair_rows], high[pair_cols]
             distance = None
             if self.evidence:
-                distance = tanh_distance(ring_distances(
-                    memory, agent, tracks, self.features, dets, self.norms, self.coherence))
+                distance = ring_distances(memory, agent, tracks, self.features, dets,
+                                          self.norms, self.coherence)
                 if self.coherence:
                     self.scored.add(tracks, dets, distance)
             self._encode_stale(agent)
@@ -242,11 +232,11 @@ class MultiShot(MotionOnly):
         if distance is None:
             return None, None
         pairs, length = distance.shape
-        slots = _recent_first(self.memory.newest[tracks], length, ORDERED_EVIDENCE)
-        slots += np.arange(0, pairs * length, length)[:, None]
-        recent = distance.ravel()[slots]
-        return evidence_from_parts(distance, recent), (
-            CoherenceInputs(distance, self.memory.coherence[tracks]) if self.coherence
+        evidence = kernels.ring_evidence(
+            distance, self.memory.newest[tracks], ORDERED_EVIDENCE,
+            np.empty((pairs, length + ORDERED_EVIDENCE), np.float32))
+        return evidence, (
+            CoherenceInputs(distance, self.memory.coherence, tracks) if self.coherence
             else None)
 
     def _encode_stale(self, rows: np.ndarray) -> None:
@@ -259,8 +249,8 @@ class MultiShot(MotionOnly):
         if self.scorer.hidden_size:
             memory.agent[stale] = self.scorer.encode(memory.history[stale])
         if self.coherence:
-            memory.coherence[stale] = self.scorer.coherence_track_part(
-                ring_coherence(memory, stale))
+            self.scorer.ring_track_terms(memory.within, memory.newest, stale,
+                                         memory.coherence)
         memory.agent_fresh[stale] = True
 
     def remember(self, rows: np.ndarray, dets: np.ndarray) -> None:
@@ -274,15 +264,10 @@ class MultiShot(MotionOnly):
         if memory.history.shape[2]:  # the LSTM's inputs (none without an LSTM)
             memory.history[rows, 1:] = memory.history[rows, :-1]
             memory.history[rows, 0] = self.entries[dets]
-        if self.evidence:
-            slot = memory.newest[rows] = (memory.newest[rows] + 1) % self.memory_length
-            memory.raw[rows, slot] = self.features[dets]
-            memory.raw_norm[rows, slot] = self.norms[dets]
-            if self.coherence:  # the new slot's ring distances: scored now, or later
-                found, distance = self.scored.find(rows, dets)
-                if found.any():
-                    rewrite_ring_rows(memory, rows[found], slot[found], distance)
-                memory.stale[rows[~found], slot[~found]] = True
+        if self.evidence:  # the new slot's ring distances: scored now, or marked stale
+            kernels.remember_rings(memory.raw, memory.raw_norm, memory.newest, memory.within,
+                                   memory.stale, rows, dets, self.features, self.norms,
+                                   *self.scored.arrays())
         memory.agent_fresh[rows] = False
 
     def born(self, dets: np.ndarray) -> None:
@@ -297,66 +282,26 @@ class MultiShot(MotionOnly):
             self.memory = self.memory.select(keep)
 
 
-def _recent_first(newest: np.ndarray, length: int, count: int | None = None) -> np.ndarray:
-    """(A, count) ring slots of each track, most recent first (count: all T)."""
-    return (newest[:, None] - np.arange(length if count is None else count)) % length
-
-
 def ring_distances(memory: AgentMemory, agent: np.ndarray, tracks: np.ndarray,
                    features: np.ndarray, dets: np.ndarray, norms: np.ndarray,
                    coherence: bool) -> np.ndarray:
-    """(P, T) squared distances of each pair's detection (row ``dets`` of the frame's
-    (N, D) ``features``, of squared norms ``norms``) to its track's ring, in slot order
-    (``tracks`` sorted); with ``coherence``, the stale ``within`` rows of the ``agent``
-    tracks rewritten first."""
-    if coherence:
-        rewrite_stale_rows(memory, agent)
-    return ring_squared(memory, tracks, features, dets, norms)
-
-
-def rewrite_stale_rows(memory: AgentMemory, agent: np.ndarray) -> None:
-    """The ``within`` rows of the ``agent`` tracks' stale slots, from their rings."""
-    stale_rows, slots = np.nonzero(memory.stale[agent])
-    if not len(stale_rows):
-        return
-    tracks = agent[stale_rows]
-    length, width = memory.raw.shape[1:]
-    squared = ring_squared(memory, tracks, memory.raw.reshape(-1, width),
-                           tracks * length + slots, memory.raw_norm.reshape(-1))
-    rewrite_ring_rows(memory, tracks, slots, tanh_distance(squared))
-    memory.stale[agent] = False
-
-
-def ring_squared(memory: AgentMemory, tracks: np.ndarray, queries: np.ndarray,
-                 rows: np.ndarray, norms: np.ndarray) -> np.ndarray:
-    """(Q, T) squared distances ||x||^2 + ||q||^2 - 2 x.q of each query (row ``rows[k]``
-    of ``queries``, its squared norm ``norms[rows[k]]``) to the ring of ``tracks[k]``, in
-    slot order. ``tracks`` sorted, so each track's queries are multiplied with its ring in
-    place, with no gathered copy of rings or queries (at a hundred tracks the copies cost
-    more than the products): one (T, D) x (D,) product per query for up to
-    :data:`VECTOR_PRODUCTS` queries (BLAS's small matrix products cost as much as three
-    vector ones), one matrix product for more."""
-    dots = np.empty((len(tracks), memory.raw.shape[1]), np.float32)
-    raw = memory.raw
-    row_list = rows.tolist()
-    for track, start, stop in _runs(tracks):
-        ring = raw[track]
-        if stop - start > VECTOR_PRODUCTS:
-            np.matmul(queries[rows[start:stop]], ring.T, out=dots[start:stop])
-            continue
-        for query in range(start, stop):
-            np.dot(ring, queries[row_list[query]], out=dots[query])
-    dots *= -2.0
-    dots += memory.raw_norm[tracks]
-    dots += norms[rows][:, None]
-    return dots
-
-
-def _runs(values: np.ndarray) -> list[tuple[int, int, int]]:
-    """(value, start, stop) of each run of equal ``values`` (sorted), as Python ints."""
-    cuts = (np.flatnonzero(values[1:] != values[:-1]) + 1).tolist()
-    starts = [0, *cuts] if len(values) else []
-    return list(zip(values[starts].tolist(), starts, [*cuts, len(values)]))
+    """(P, T) tanh distances 1 - DoAS of each pair's detection (row ``dets`` of the frame's
+    (N, D) ``features``, of squared norms ``norms``) to its track's ring, in slot order;
+    with ``coherence``, the stale ``within`` rows of the ``agent`` tracks rewritten in the
+    same pass (:func:`~msdoas.tracking.kernels.ring_tanh_distances`: each ring is read
+    once, with no gathered copy of rings or queries)."""
+    length = memory.raw.shape[1]
+    stale_rows, slots = (np.nonzero(memory.stale[agent]) if coherence
+                         else (np.zeros(0, np.intp), np.zeros(0, np.intp)))
+    stale_tracks = agent[stale_rows]
+    stale = np.empty((len(stale_tracks), length), np.float32)
+    distance = kernels.ring_tanh_distances(
+        memory.raw, memory.raw_norm, stale_tracks, slots, stale, tracks, features, dets,
+        norms, np.empty((len(tracks), length), np.float32))
+    if len(stale_tracks):
+        rewrite_ring_rows(memory, stale_tracks, slots, stale)
+        memory.stale[agent] = False
+    return distance
 
 
 def rewrite_ring_rows(memory: AgentMemory, tracks: np.ndarray, slots: np.ndarray,
@@ -366,15 +311,6 @@ def rewrite_ring_rows(memory: AgentMemory, tracks: np.ndarray, slots: np.ndarray
     distance[np.arange(len(slots)), slots] = 0.0
     memory.within[tracks, slots] = distance
     memory.within[tracks, :, slots] = distance
-
-
-def ring_coherence(memory: AgentMemory, rows: np.ndarray) -> np.ndarray:
-    """(M, T, 3) history coherence of ``rows`` from their ring distances, in slot order:
-    :func:`msdoas.doas.history_coherence_from_squared` of each ring, each slot with its
-    recency."""
-    length = memory.within.shape[1]
-    recency = _recent_first(memory.newest[rows], length).astype(np.float32) / length
-    return coherence_from_distances(memory.within[rows], recency)
 
 
 STRATEGIES = {MULTI_SHOT: MultiShot, SINGLE_SHOT: SingleShot, MOTION: MotionOnly}

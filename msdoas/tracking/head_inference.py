@@ -17,6 +17,7 @@ from scipy.special import expit
 from msdoas.atomic import atomic_path
 from msdoas.errors import MsdoasError
 from msdoas.head.arch import HeadArch
+from msdoas.tracking import kernels
 
 if TYPE_CHECKING:
     import torch
@@ -28,11 +29,13 @@ WEIGHTS_FORMAT = "msdoas-head-weights/1"
 
 class CoherenceInputs(NamedTuple):
     """The coherence branch's input for P pairs, split as the tracker keeps it: each pair's
-    (P, T) tanh distances to its track's history, and the (P, T, C) terms of the element
-    layer that depend on the track alone (:meth:`HeadInference.coherence_track_part`)."""
+    (P, T) tanh distances to its track's history, and the (A, T, C) terms of the element
+    layer that depend on the track alone (:meth:`HeadInference.ring_track_terms`), of
+    which pair k reads row ``rows[k]``."""
 
     distance: np.ndarray
-    track_part: np.ndarray
+    terms: np.ndarray
+    rows: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -131,10 +134,14 @@ class HeadInference:
                                       False, True)
             return hidden[0, :count].float().numpy()
 
-    def coherence_track_part(self, coherence: np.ndarray) -> np.ndarray:
-        """(M, T, 3) history coherence -> the coherence branch's (M, T, C) track terms
-        (:meth:`CoherenceBranch.track_part`)."""
-        return self.distances.coherence.track_part(coherence)
+    def ring_track_terms(self, within: np.ndarray, newest: np.ndarray, rows: np.ndarray,
+                         terms: np.ndarray) -> None:
+        """``terms[rows]`` (in place, (A, T, C)): the coherence branch's track terms
+        (:meth:`CoherenceBranch.track_part`) of the rings of ``rows``, from their (A, T, T)
+        tanh distances ``within`` and newest slots: one compiled loop,
+        :func:`msdoas.tracking.kernels.ring_track_terms`."""
+        weight, bias = self.distances.coherence.element
+        kernels.ring_track_terms(within, newest, rows, weight[1:], bias, terms)
 
     def pair_doas(self, p: np.ndarray, agents: np.ndarray,
                   evidence: np.ndarray | None = None,
@@ -308,34 +315,25 @@ class LogitMLP:
 class CoherenceBranch:
     """The coherence branch's Z1 - Z0 (``MSDoASHead.coherence_logits``): two layers on
     every (pair, element), mean and max over the T elements, then a :class:`LogitMLP`.
-    The elements are laid out element-major, (T, P, C), so that the pooling adds and
-    compares whole (P, C) slabs; the first layer is each element's distance times its
-    weights plus its track's terms (:meth:`track_part`)."""
+    The first layer is each element's distance times its weights plus its track's terms
+    (:meth:`track_part`); the two layers and the pooling run as one compiled loop, which
+    keeps no (P, T, C) intermediate."""
 
     def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]]) -> None:
         self.element, self.second = layers[0], layers[1]
         self.width = self.element[1].shape[0]
-        self.zeros = ZeroBuffer()
-        self.pooled_mlp = LogitMLP.from_layers(layers[2:], self.zeros)
-        self.second_bias = np.zeros(0, np.float32)  # the second bias tiled over elements
+        self.element_weight = np.ascontiguousarray(self.element[0][0])  # the distance's
+        self.pooled_mlp = LogitMLP.from_layers(layers[2:])
 
     def pooled(self, inputs: CoherenceInputs) -> np.ndarray:
-        """(P, 2 W) mean and max over the elements of the second layer's outputs."""
-        pairs, length = inputs.distance.shape
-        each = np.empty((length, pairs, self.width), np.float32)
-        np.multiply(inputs.distance.T[..., None], self.element[0][0], out=each)
-        each += inputs.track_part.transpose(1, 0, 2)
-        self.zeros.relu(each)
-        second = each.reshape(length * pairs, self.width) @ self.second[0]
-        second += self._tiled_bias(second.size).reshape(second.shape)
-        self.zeros.relu(second)
-        second = second.reshape(length, pairs, -1)
-        width = second.shape[2]
-        pooled = np.empty((pairs, 2 * width), np.float32)
-        np.add.reduce(second, axis=0, out=pooled[:, :width])
-        pooled[:, :width] /= length
-        np.maximum.reduce(second, axis=0, out=pooled[:, width:])
-        return pooled
+        """(P, 2 W) mean and max over the elements of the second layer's outputs (one
+        compiled loop, :func:`msdoas.tracking.kernels.coherence_pooled`)."""
+        distance = np.ascontiguousarray(inputs.distance, np.float32)
+        width = self.second[1].shape[0]
+        return kernels.coherence_pooled(
+            distance, np.ascontiguousarray(inputs.terms, np.float32), inputs.rows,
+            self.element_weight, self.second[0], self.second[1],
+            np.empty((len(distance), 2 * width), np.float32))
 
     def logit(self, inputs: CoherenceInputs) -> np.ndarray:
         return self.pooled_mlp.logit(self.pooled(inputs))
@@ -348,14 +346,6 @@ class CoherenceBranch:
         part = coherence.reshape(-1, coherence.shape[-1]) @ weight[1:]
         part += bias
         return part.reshape(*coherence.shape[:-1], -1)
-
-    def _tiled_bias(self, size: int) -> np.ndarray:
-        """The second layer's bias repeated over ``size`` values: adding an array of the
-        same shape is faster than broadcasting a row."""
-        if self.second_bias.size < size:
-            rows = max(size, 2 * self.second_bias.size) // self.second[1].size
-            self.second_bias = np.tile(self.second[1], rows)
-        return self.second_bias[:size]
 
 
 class DistanceBranches:
@@ -384,7 +374,8 @@ class DistanceBranches:
                 raise ValueError("the coherence contrast needs each pair's coherence elements")
             if not isinstance(elements, CoherenceInputs):
                 elements = CoherenceInputs(elements[..., 0],
-                                           self.coherence.track_part(elements[..., 1:]))
+                                           self.coherence.track_part(elements[..., 1:]),
+                                           np.arange(len(elements)))
         if self.joint:
             return self.joint.logit(np.concatenate(
                 [evidence, self.coherence.pooled(elements)], axis=1))
