@@ -6,8 +6,8 @@ and the ring products are one call per query. Here each is one loop over the pai
 
 The kernels compute what :mod:`msdoas.doas` computes for training (its functions are the
 reference the tests compare against); only the order of the additions differs. They are
-compiled on first use and cached next to this file (numba's ``cache``), so a later process
-loads them in milliseconds.
+compiled on first use (about 5 s) and cached next to this file (numba's ``cache``): a later
+process loads them, paying only numba's own start (0.3-0.6 s a process here).
 """
 
 from __future__ import annotations
