@@ -50,7 +50,7 @@ embedding:               # the VGG11-based Siamese embedding (results/embedding/
   batch_norm: true       # BatchNorm after each conv (VGG11-BN): trains from scratch reliably
   epochs: 4
   anchors_per_epoch: 4000   # anchors per epoch, each with one positive and one negative pair
-  batch_size: 32            # anchors per step (3 x 32 images through the shared net)
+  batch_size: 64            # anchors per step (3 x 64 images through the shared net)
   lr: 0.001                 # Adam, cosine decay
   weight_decay: 0.0005
   max_frame_gap: 16         # a positive partner is at most this many frames from its anchor

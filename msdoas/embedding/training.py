@@ -86,7 +86,7 @@ class TrainSettings(_NetSettings):
 
     epochs: int = 4
     anchors_per_epoch: int = 4000
-    batch_size: int = 32
+    batch_size: int = 64
     lr: float = 0.001
     weight_decay: float = 0.0005
     max_frame_gap: int = 16
