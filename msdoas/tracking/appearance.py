@@ -299,18 +299,9 @@ def ring_distances(memory: AgentMemory, agent: np.ndarray, tracks: np.ndarray,
         memory.raw, memory.raw_norm, stale_tracks, slots, stale, tracks, features, dets,
         norms, np.empty((len(tracks), length), np.float32))
     if len(stale_tracks):
-        rewrite_ring_rows(memory, stale_tracks, slots, stale)
+        kernels.write_ring_rows(memory.within, stale_tracks, slots, stale)
         memory.stale[agent] = False
     return distance
-
-
-def rewrite_ring_rows(memory: AgentMemory, tracks: np.ndarray, slots: np.ndarray,
-                      distance: np.ndarray) -> None:
-    """``memory.within`` with the row and column of each (track, slot) set to its (T,)
-    tanh ``distance`` to that track's ring (zero to itself)."""
-    distance[np.arange(len(slots)), slots] = 0.0
-    memory.within[tracks, slots] = distance
-    memory.within[tracks, :, slots] = distance
 
 
 STRATEGIES = {MULTI_SHOT: MultiShot, SINGLE_SHOT: SingleShot, MOTION: MotionOnly}

@@ -140,8 +140,7 @@ class HeadInference:
         (:meth:`CoherenceBranch.track_part`) of the rings of ``rows``, from their (A, T, T)
         tanh distances ``within`` and newest slots: one compiled loop,
         :func:`msdoas.tracking.kernels.ring_track_terms`."""
-        weight, bias = self.distances.coherence.element
-        kernels.ring_track_terms(within, newest, rows, weight[1:], bias, terms)
+        self.distances.coherence.ring_terms(within, newest, rows, terms)
 
     def pair_doas(self, p: np.ndarray, agents: np.ndarray,
                   evidence: np.ndarray | None = None,
@@ -322,18 +321,20 @@ class CoherenceBranch:
     def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]]) -> None:
         self.element, self.second = layers[0], layers[1]
         self.width = self.element[1].shape[0]
-        self.element_weight = np.ascontiguousarray(self.element[0][0])  # the distance's
+        weight = self.element[0]
+        self.element_weight = np.ascontiguousarray(weight[0])  # the distance's row
+        self.track_weight = np.ascontiguousarray(weight[1:])  # the track terms' rows
+        self.second_width = self.second[1].shape[0]
         self.pooled_mlp = LogitMLP.from_layers(layers[2:])
 
     def pooled(self, inputs: CoherenceInputs) -> np.ndarray:
         """(P, 2 W) mean and max over the elements of the second layer's outputs (one
         compiled loop, :func:`msdoas.tracking.kernels.coherence_pooled`)."""
         distance = np.ascontiguousarray(inputs.distance, np.float32)
-        width = self.second[1].shape[0]
         return kernels.coherence_pooled(
             distance, np.ascontiguousarray(inputs.terms, np.float32), inputs.rows,
             self.element_weight, self.second[0], self.second[1],
-            np.empty((len(distance), 2 * width), np.float32))
+            np.empty((len(distance), 2 * self.second_width), np.float32))
 
     def logit(self, inputs: CoherenceInputs) -> np.ndarray:
         return self.pooled_mlp.logit(self.pooled(inputs))
@@ -342,10 +343,17 @@ class CoherenceBranch:
         """(M, T, 3) history coherence (:func:`msdoas.doas.history_coherence_from_squared`)
         -> the (M, T, C) terms of the element layer that depend on the track alone, its
         bias included: computed once per history, not once per pair."""
-        weight, bias = self.element
-        part = coherence.reshape(-1, coherence.shape[-1]) @ weight[1:]
-        part += bias
+        part = coherence.reshape(-1, coherence.shape[-1]) @ self.track_weight
+        part += self.element[1]
         return part.reshape(*coherence.shape[:-1], -1)
+
+    def ring_terms(self, within: np.ndarray, newest: np.ndarray, rows: np.ndarray,
+                   terms: np.ndarray) -> None:
+        """:meth:`track_part` of the rings of ``rows``, into ``terms[rows]`` in place, from
+        their (A, T, T) tanh distances ``within`` and newest slots (one compiled loop,
+        :func:`msdoas.tracking.kernels.ring_track_terms`)."""
+        kernels.ring_track_terms(within, newest, rows, self.track_weight, self.element[1],
+                                 terms)
 
 
 class DistanceBranches:

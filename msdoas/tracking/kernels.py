@@ -143,12 +143,27 @@ def remember_rings(raw, raw_norm, newest, within, stale, rows, dets, features, n
                 found = j
                 break
         stale[track, slot] = found < 0
-        if found < 0:
-            continue
-        for other in range(length):
-            value = np.float32(0.0) if other == slot else scored_distance[found, other]
-            within[track, slot, other] = value
-            within[track, other, slot] = value
+        if found >= 0:
+            _write_ring_row(within, track, slot, scored_distance[found])
+
+
+@numba.njit(**_COMPILE)
+def _write_ring_row(within, track, slot, distance):
+    """Row and column ``slot`` of ``within[track]`` set to the slot's (T,) tanh
+    ``distance`` to its ring (zero to itself)."""
+    for other in range(within.shape[1]):
+        value = np.float32(0.0) if other == slot else distance[other]
+        within[track, slot, other] = value
+        within[track, other, slot] = value
+
+
+@numba.njit(**_COMPILE)
+def write_ring_rows(within, tracks, slots, distance):
+    """Row and column ``slots[k]`` of ``within[tracks[k]]`` from ``distance[k]`` (the
+    stale slots' distances of :func:`ring_tanh_distances`)."""
+    for k in range(tracks.shape[0]):
+        _write_ring_row(within, tracks[k], slots[k], distance[k])
+    return within
 
 
 @numba.njit(**_COMPILE)
