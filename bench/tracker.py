@@ -14,6 +14,7 @@ same detections, roboflow ByteTrack's ``update`` (motion only) where the peers' 
 
 End to end: the detections of the first ``--frames`` frames of a 640x480 synthetic sequence
 rendered here, cut from the decoded frames, embedded with the default-size net, then tracked.
+Everything runs with the allocator settings every job applies (``msdoas.cli.keep_freed_memory``).
 Not a test: it asserts nothing.
 """
 
@@ -41,6 +42,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from msdoas.cli import keep_freed_memory
 from msdoas.config import load_config
 from msdoas.crops import crops_by_frame
 from msdoas.embedding.inference import InferenceSettings, embed
@@ -159,6 +161,7 @@ def main() -> None:
     parser.add_argument("--peers-venv", type=Path, default=REPO / ".venv-peers",
                         help="the venv of bench/peers.py, for roboflow ByteTrack's update")
     args = parser.parse_args()
+    keep_freed_memory()  # as every job does: without it each batch's arrays fault in afresh
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     config = load_config()
