@@ -55,6 +55,8 @@ embedding:               # the VGG11-based Siamese embedding (results/embedding/
   weight_decay: 0.0005
   max_frame_gap: 16         # a positive partner is at most this many frames from its anchor
   margins: [0.3, 0.7]       # N2M contrastive loss margins (positive, negative)
+  negatives: sampled        # each crop's negative: sampled (the anchor's random one, the paper's)
+                            # or batch_hard (the closest other identity among the step's crops)
   augment: true             # random flips and brightness/contrast jitter while training
   val_pairs: 2000           # balanced val pairs scored after each epoch (model selection)
   bf16: auto                # bf16 autocast (training and features): auto (where native), true, false

@@ -35,6 +35,7 @@ embedding:
   weight_decay: 0.0005
   max_frame_gap: 16
   margins: [0.3, 0.7]
+  negatives: sampled
   augment: true
   val_pairs: 64
   bf16: false            # fp32 everywhere: the reliability tests compare two runs byte for

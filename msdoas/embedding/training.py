@@ -41,6 +41,30 @@ def n2m_loss(a: torch.Tensor, b: torch.Tensor, same: torch.Tensor, margin_pos: f
     return (same * torch.relu(dn - margin_pos) + (1 - same) * torch.relu(margin_neg - dn)).mean()
 
 
+def batch_hard_n2m_loss(features: torch.Tensor, identity: torch.Tensor,
+                        margin_pos: float = 0.3, margin_neg: float = 0.7) -> torch.Tensor:
+    """The N2M loss over a whole step's crops, each against its hardest negative.
+
+    Every same-identity pair of the step pays max(0, d^ - m+); every crop pays
+    max(0, m- - d^) to the closest crop of another identity in the step. Half each, as
+    in :func:`n2m_loss` on balanced pairs. A random negative is mostly far already; the
+    hardest of the step's other crops is the look-alike the tracker confuses.
+    """
+    squared = (features * features).sum(dim=1)
+    distance = (squared[:, None] + squared[None, :] - 2 * features @ features.T).clamp_min(0)
+    dn = torch.tanh(distance / 2)
+    same = identity[:, None] == identity[None, :]
+    positive = same & ~torch.eye(len(features), dtype=torch.bool, device=features.device)
+    hardest = torch.where(same, torch.full_like(dn, 2.0), dn).min(dim=1).values
+    positive_loss = (torch.relu(dn - margin_pos)[positive].mean() if positive.any()
+                     else features.new_zeros(()))
+    return 0.5 * (positive_loss + torch.relu(margin_neg - hardest).mean())
+
+
+#: how each step's negatives are chosen (``embedding.negatives``): the paper's, or the hardest
+NEGATIVES = ("sampled", "batch_hard")
+
+
 @dataclass(frozen=True)
 class CropSet:
     """Crops of one split: pixels (n, 128, 64, 3) uint8, identity codes and frames."""
@@ -93,6 +117,7 @@ class TrainSettings(_NetSettings):
     margins: tuple[float, float] = (0.3, 0.7)
     augment: bool = True
     val_pairs: int = 2000
+    negatives: str = "sampled"
     bf16: str | bool = "auto"
 
 
@@ -110,6 +135,19 @@ def _augment(batch: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     gain = 0.8 + 0.4 * torch.rand(n, 1, 1, 1, generator=generator)
     offset = 0.1 * (torch.rand(n, 1, 1, 1, generator=generator) - 0.5)
     return (x * gain.to(x.device) + offset.to(x.device)).clamp(0, 1)
+
+
+def step_loss(features: torch.Tensor, identity: np.ndarray, negatives: str, margin_pos: float,
+              margin_neg: float) -> torch.Tensor:
+    """The loss of one step's (anchors, positives, negatives) features, stacked in thirds."""
+    if negatives not in NEGATIVES:
+        raise MsdoasError(f"embedding.negatives: {negatives!r} is not one of {NEGATIVES}")
+    if negatives == "batch_hard":
+        return batch_hard_n2m_loss(features, torch.as_tensor(identity, device=features.device),
+                                   margin_pos, margin_neg)
+    a, p, n = features.chunk(3)
+    same = torch.cat([torch.ones(len(a)), torch.zeros(len(a))]).to(features.device)
+    return n2m_loss(torch.cat([a, a]), torch.cat([p, n]), same, margin_pos, margin_neg)
 
 
 def pair_scores(model: VGG11Embedding, crops: CropSet, pairs: tuple[np.ndarray, np.ndarray],
@@ -137,8 +175,10 @@ def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed:
                     ) -> tuple[VGG11Embedding, pd.DataFrame]:
     """Siamese training; keeps the epoch with the best val pair accuracy.
 
-    Each step takes ``batch_size`` anchors with one positive and one negative each, so
-    pairs are balanced 1:1; the three images go through the shared network together.
+    Each step takes ``batch_size`` anchors with one positive and one random negative each;
+    the three images go through the shared network together. ``negatives: sampled`` scores
+    those pairs (balanced 1:1, the paper's); ``batch_hard`` (:func:`batch_hard_n2m_loss`)
+    the step's same-identity pairs, and each crop against its closest other identity.
     """
     seed_everything(seed)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xE3B]))
@@ -170,9 +210,8 @@ def train_embedding(train: CropSet, val: CropSet, settings: TrainSettings, seed:
             images = images.contiguous(memory_format=torch.channels_last)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                 feats = model(images)  # bf16 convolutions, fp32 weights, FC head and loss
-            a, p, n = feats.float().chunk(3)
-            same = torch.cat([torch.ones(len(a)), torch.zeros(len(a))]).to(device)
-            loss = n2m_loss(torch.cat([a, a]), torch.cat([p, n]), same, m_pos, m_neg)
+            loss = step_loss(feats.float(), train.identity[index], settings.negatives,
+                             m_pos, m_neg)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()

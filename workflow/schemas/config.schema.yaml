@@ -161,7 +161,8 @@ properties:
     type: object
     additionalProperties: false
     required: [width, fc, batch_norm, epochs, anchors_per_epoch, batch_size, lr, weight_decay,
-               max_frame_gap, margins, augment, val_pairs, bf16, compile, inference_batch]
+               max_frame_gap, margins, negatives, augment, val_pairs, bf16, compile,
+               inference_batch]
     properties:
       width: {description: "Conv channel multiplier (1.0 = paper, 64..512 channels).", type: number, exclusiveMinimum: 0, maximum: 4}
       fc: {description: "FC-6/FC-7 size (paper 4096); FC-8 gives 1000.", type: integer, minimum: 8, maximum: 16384}
@@ -178,6 +179,7 @@ properties:
         minItems: 2
         maxItems: 2
         items: {type: number, minimum: 0, maximum: 1}
+      negatives: {description: "The negative each crop of a step pays the N2M loss for: batch_hard, the closest crop of another identity among the step's crops (every same-identity pair of the step paying as a positive); sampled, its anchor's random negative (one positive and one negative pair per anchor, the paper's).", enum: [batch_hard, sampled]}
       augment: {description: Random flips and photometric jitter in training., type: boolean}
       val_pairs: {description: Balanced val pairs scored each epoch., type: integer, minimum: 2}
       bf16: {description: "bf16 autocast for training and feature extraction: auto (where the CPU/GPU has it natively), true, false; weights, FC head and loss stay fp32.", enum: [auto, true, false]}
