@@ -55,6 +55,7 @@ def batch_hard_n2m_loss(features: torch.Tensor, identity: torch.Tensor,
     dn = torch.tanh(distance / 2)
     same = identity[:, None] == identity[None, :]
     positive = same & ~torch.eye(len(features), dtype=torch.bool, device=features.device)
+    # a crop's own identity is masked above any tanh distance (<= 1)
     hardest = torch.where(same, torch.full_like(dn, 2.0), dn).min(dim=1).values
     positive_loss = (torch.relu(dn - margin_pos)[positive].mean() if positive.any()
                      else features.new_zeros(()))
