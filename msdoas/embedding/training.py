@@ -41,14 +41,6 @@ def n2m_loss(a: torch.Tensor, b: torch.Tensor, same: torch.Tensor, margin_pos: f
     return (same * torch.relu(dn - margin_pos) + (1 - same) * torch.relu(margin_neg - dn)).mean()
 
 
-def pairwise_tanh_distances(x: torch.Tensor) -> torch.Tensor:
-    """(..., N, D) -> (..., N, N) N2M-normalised distances tanh(||xa - xb||^2 / 2) between all
-    rows, from one Gram matrix (||a||^2 + ||b||^2 - 2 a.b, as the tracker computes them)."""
-    gram = x @ x.transpose(-1, -2)
-    norms = torch.diagonal(gram, dim1=-2, dim2=-1)
-    return torch.tanh((norms[..., :, None] + norms[..., None, :] - 2 * gram).clamp_min(0) / 2)
-
-
 def batch_hard_n2m_loss(features: torch.Tensor, identity: torch.Tensor,
                         margin_pos: float = 0.3, margin_neg: float = 0.7) -> torch.Tensor:
     """The N2M loss over a whole step's crops, each against its hardest negative.
@@ -58,7 +50,9 @@ def batch_hard_n2m_loss(features: torch.Tensor, identity: torch.Tensor,
     in :func:`n2m_loss` on balanced pairs. A random negative is mostly far already; the
     hardest of the step's other crops is the look-alike the tracker confuses.
     """
-    dn = pairwise_tanh_distances(features)
+    squared = (features * features).sum(dim=1)
+    distance = (squared[:, None] + squared[None, :] - 2 * features @ features.T).clamp_min(0)
+    dn = torch.tanh(distance / 2)
     same = identity[:, None] == identity[None, :]
     positive = same & ~torch.eye(len(features), dtype=torch.bool, device=features.device)
     # a crop's own identity is masked above any tanh distance (<= 1)
@@ -147,14 +141,14 @@ def _augment(batch: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
 def step_loss(features: torch.Tensor, identity: np.ndarray, negatives: str, margin_pos: float,
               margin_neg: float) -> torch.Tensor:
     """The loss of one step's (anchors, positives, negatives) features, stacked in thirds."""
+    if negatives not in NEGATIVES:
+        raise MsdoasError(f"embedding.negatives: {negatives!r} is not one of {NEGATIVES}")
     if negatives == "batch_hard":
         return batch_hard_n2m_loss(features, torch.as_tensor(identity, device=features.device),
                                    margin_pos, margin_neg)
-    if negatives == "sampled":
-        a, p, n = features.chunk(3)
-        same = torch.cat([torch.ones(len(a)), torch.zeros(len(a))]).to(features.device)
-        return n2m_loss(torch.cat([a, a]), torch.cat([p, n]), same, margin_pos, margin_neg)
-    raise MsdoasError(f"embedding.negatives: {negatives!r} is not one of {NEGATIVES}")
+    a, p, n = features.chunk(3)
+    same = torch.cat([torch.ones(len(a)), torch.zeros(len(a))]).to(features.device)
+    return n2m_loss(torch.cat([a, a]), torch.cat([p, n]), same, margin_pos, margin_neg)
 
 
 def pair_scores(model: VGG11Embedding, crops: CropSet, pairs: tuple[np.ndarray, np.ndarray],

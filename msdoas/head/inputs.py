@@ -13,7 +13,6 @@ import numpy as np
 import torch
 
 from msdoas.doas import ORDERED_EVIDENCE
-from msdoas.embedding.training import pairwise_tanh_distances
 from msdoas.features import FeatureBank
 
 if TYPE_CHECKING:  # annotations only: model.py imports this module
@@ -44,9 +43,12 @@ def coherence_elements(detection: torch.Tensor, history: torch.Tensor) -> torch.
 
 
 def tracklet_distances(detection: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
-    """(B, T + 1, T + 1) tanh(||xa - xb||^2 / 2) between all of x0, x1..xT
-    (:func:`msdoas.embedding.training.pairwise_tanh_distances`)."""
-    return pairwise_tanh_distances(torch.cat([detection[:, None], history], 1))
+    """(B, T + 1, T + 1) tanh(||xa - xb||^2 / 2) between all of x0, x1..xT, from one Gram
+    matrix (||a||^2 + ||b||^2 - 2 a.b, as the tracker computes them)."""
+    x = torch.cat([detection[:, None], history], 1)
+    gram = x @ x.transpose(1, 2)
+    norms = torch.diagonal(gram, dim1=1, dim2=2)
+    return torch.tanh((norms[:, :, None] + norms[:, None, :] - 2 * gram).clamp_min(0) / 2)
 
 
 def elements_from_distances(distances: torch.Tensor) -> torch.Tensor:
