@@ -141,14 +141,14 @@ def _augment(batch: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
 def step_loss(features: torch.Tensor, identity: np.ndarray, negatives: str, margin_pos: float,
               margin_neg: float) -> torch.Tensor:
     """The loss of one step's (anchors, positives, negatives) features, stacked in thirds."""
-    if negatives not in NEGATIVES:
-        raise MsdoasError(f"embedding.negatives: {negatives!r} is not one of {NEGATIVES}")
     if negatives == "batch_hard":
         return batch_hard_n2m_loss(features, torch.as_tensor(identity, device=features.device),
                                    margin_pos, margin_neg)
-    a, p, n = features.chunk(3)
-    same = torch.cat([torch.ones(len(a)), torch.zeros(len(a))]).to(features.device)
-    return n2m_loss(torch.cat([a, a]), torch.cat([p, n]), same, margin_pos, margin_neg)
+    if negatives == "sampled":
+        a, p, n = features.chunk(3)
+        same = torch.cat([torch.ones(len(a)), torch.zeros(len(a))]).to(features.device)
+        return n2m_loss(torch.cat([a, a]), torch.cat([p, n]), same, margin_pos, margin_neg)
+    raise MsdoasError(f"embedding.negatives: {negatives!r} is not one of {NEGATIVES}")
 
 
 def pair_scores(model: VGG11Embedding, crops: CropSet, pairs: tuple[np.ndarray, np.ndarray],
